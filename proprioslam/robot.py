@@ -114,9 +114,9 @@ class RobotModel:
 
 def footprint_corners(poses: np.ndarray, length: float, width: float) -> np.ndarray:
     """Rectangle corners for poses ``(..., 3)``; shape ``(..., 4, 2)``, counter-clockwise."""
-    local = np.array(
-        [[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]], dtype=float
-    ) * np.array([length, width])
+    local = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]], dtype=float) * np.array(
+        [length, width]
+    )
     c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])
     x = poses[..., None, 0] + c[..., None] * local[:, 0] - s[..., None] * local[:, 1]
     y = poses[..., None, 1] + s[..., None] * local[:, 0] + c[..., None] * local[:, 1]
