@@ -105,3 +105,35 @@ def summary_line(report: dict) -> str:
             f"ATE {report['ate_rmse_raw_m']:.3f} -> {report['ate_rmse_optimised_m']:.3f} m"
         )
     return "; ".join(parts)
+
+
+@app.command("compare")
+def compare_command(
+    dirs: list[Path] = typer.Argument(..., help="Map output folders (from `proprioslam map`)."),
+    out: Path = typer.Option(
+        Path("compare.png"), "--out", "-o", help="PNG of trajectories and maps, one column a run."
+    ),
+    ground_truth: bool = typer.Option(
+        True, "--ground-truth/--no-ground-truth", help="Draw ground truth when the log has it."
+    ),
+) -> None:
+    """Compare runs: report figures side by side, trajectories and free-space maps in a PNG."""
+    from rich.console import Console
+
+    from proprioslam.compare import CompareError, comparison_table, load_runs, plot_comparison
+
+    def read_ground_truth(log: Path) -> object:
+        from proprioslam.evaluation.ground_truth import read_ground_truth
+
+        return read_ground_truth(log)
+
+    try:
+        runs = load_runs(dirs, ground_truth_reader=read_ground_truth if ground_truth else None)
+        Console().print(comparison_table(runs))
+        plot_comparison(runs, out)
+    except CompareError as exc:
+        fail(str(exc))
+    for run in runs:
+        for note in run.notes:
+            typer.echo(f"note: {run.name}: {note}", err=True)
+    typer.echo(f"wrote {out}")

@@ -1,0 +1,244 @@
+"""`proprioslam compare` on small map output folders written here (known answers)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from proprioslam import compare
+from proprioslam.cli import app
+from proprioslam.compare import CompareError
+from proprioslam.robot import compose
+
+FULL_REPORT = {
+    "n_samples": 100,
+    "duration_s": 9.9,
+    "n_reference_points": 12,
+    "n_stable_poses": 4,
+    "n_matches": 3,
+    "n_matches_rejected": 1,
+    "path_length_raw_m": 2.0,
+    "timing_s": {"motion_model": 0.25, "pose_graph": 0.5},
+    "termination_error_raw_m": 0.4567,
+    "termination_error_optimised_m": 0.0516,
+    "ate_rmse_raw_m": 0.2,
+    "ate_rmse_optimised_m": 0.05,
+    "free_space_iou_raw": 0.6,
+    "free_space_iou_optimised": 0.8,
+}
+
+
+def write_tum(path: Path, t: np.ndarray, poses: np.ndarray) -> None:
+    lines = [
+        f"{ti:.6f} {x:.9f} {y:.9f} 0 0 0 {math.sin(th / 2):.12f} {math.cos(th / 2):.12f}"
+        for ti, (x, y, th) in zip(t, poses, strict=True)
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def square(x0: float, x1: float, y0: float = -0.2, y1: float = 0.2) -> list:
+    return [[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]]
+
+
+def make_folder(root: Path, name: str, report: dict, *, drift: float = 0.1) -> Path:
+    """A map output folder: straight 2 m trajectory, the raw one drifting sideways."""
+    d = root / name
+    d.mkdir(parents=True)
+    t = np.linspace(0.0, 9.9, 100)
+    x = np.linspace(0.0, 2.0, 100)
+    opt = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    raw = np.column_stack([x, drift * x, np.full_like(x, math.atan(drift))])
+    write_tum(d / "trajectory_raw.tum", t, raw)
+    write_tum(d / "trajectory_optimised.tum", t, opt)
+    features = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Polygon", "coordinates": square(0, 2, 0.0, 0.4)},
+            "properties": {"layer": "free_space_raw"},
+        },
+        {
+            "type": "Feature",
+            "geometry": {"type": "Polygon", "coordinates": square(0, 2)},
+            "properties": {"layer": "free_space_optimised"},
+        },
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [1.0, 0.2]},
+            "properties": {"layer": "contacts_optimised"},
+        },
+    ]
+    (d / "map.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    (d / "report.json").write_text(json.dumps(report))
+    return d
+
+
+def test_read_tum_recovers_planar_heading(tmp_path: Path) -> None:
+    t = np.array([0.0, 0.1, 0.2])
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, -2.0, 2.5], [3.0, 4.0, -3.0]])
+    write_tum(tmp_path / "a.tum", t, poses)
+    t2, p2 = compare.read_tum(tmp_path / "a.tum")
+    np.testing.assert_allclose(t2, t)
+    np.testing.assert_allclose(p2, poses, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [("0 1 2 3\n", "expected 8 columns"), ("0 1 2 0 0 0 x 1\n", "not a number"), ("", "empty")],
+)
+def test_read_tum_rejects_bad_files(tmp_path: Path, text: str, message: str) -> None:
+    (tmp_path / "bad.tum").write_text(text)
+    with pytest.raises(CompareError, match=message):
+        compare.read_tum(tmp_path / "bad.tum")
+
+
+def test_free_space_layers_are_told_apart(tmp_path: Path) -> None:
+    d = make_folder(tmp_path, "a", FULL_REPORT)
+    raw, opt = compare.read_free_space(d / "map.geojson")
+    assert raw.area == pytest.approx(0.8)
+    assert opt.area == pytest.approx(0.8)
+    assert raw.bounds == pytest.approx((0.0, 0.0, 2.0, 0.4))
+    assert opt.bounds == pytest.approx((0.0, -0.2, 2.0, 0.2))
+
+
+def test_load_run_reads_everything(tmp_path: Path) -> None:
+    run = compare.load_run(make_folder(tmp_path, "a", FULL_REPORT, drift=0.1))
+    assert run.trajectory_raw.shape == (100, 3)
+    assert run.trajectory_raw[-1, 1] == pytest.approx(0.2)
+    assert run.trajectory_optimised[-1, 1] == pytest.approx(0.0)
+    assert run.ground_truth is None and run.notes == []
+
+
+@pytest.mark.parametrize("what", ["missing", "file", "no_report", "bad_json", "list_json"])
+def test_bad_folders_are_one_line_errors(tmp_path: Path, what: str) -> None:
+    target = tmp_path / "x"
+    if what == "file":
+        target.write_text("hello")
+    elif what != "missing":
+        target.mkdir()
+        if what == "bad_json":
+            (target / "report.json").write_text("{not json")
+        elif what == "list_json":
+            (target / "report.json").write_text("[1, 2]")
+    with pytest.raises(CompareError) as info:
+        compare.load_run(target)
+    assert "\n" not in str(info.value)
+
+
+def test_table_puts_runs_side_by_side_and_marks_missing_figures(tmp_path: Path) -> None:
+    no_gt = {k: v for k, v in FULL_REPORT.items() if "termination" not in k and "ate" not in k}
+    no_gt = {k: v for k, v in no_gt.items() if "iou" not in k}
+    no_gt["n_contacts"] = 7  # a figure only this run has
+    runs = compare.load_runs(
+        [make_folder(tmp_path, "gt", FULL_REPORT), make_folder(tmp_path, "nogt", no_gt)]
+    )
+    keys, rows = compare.comparison_rows(runs)
+    cells = dict(zip(keys, rows, strict=True))
+    # The fixed figures lead, in DESIGN.md order, then stage timings after their total.
+    assert keys[:2] == ["termination_error_raw_m", "termination_error_optimised_m"]
+    assert cells["termination_error_raw_m"] == ["0.4567", "-"]
+    assert cells["n_contacts"] == ["-", "7"]
+    assert cells["n_matches"] == ["3", "3"]
+    assert cells["timing_s"] == ["0.75", "0.75"]
+    assert keys.index("timing_s.pose_graph") == keys.index("timing_s") + 2
+
+
+def test_duplicate_folder_names_get_distinct_columns(tmp_path: Path) -> None:
+    a = make_folder(tmp_path / "seed0", "map", FULL_REPORT)
+    b = make_folder(tmp_path / "seed1", "map", FULL_REPORT)
+    names = [r.name for r in compare.load_runs([a, b])]
+    assert names == ["seed0/map", "seed1/map"]
+
+
+def test_plot_writes_png_atomically(tmp_path: Path) -> None:
+    runs = compare.load_runs([make_folder(tmp_path, "a", FULL_REPORT)])
+    out = tmp_path / "plots" / "cmp.png"
+    compare.plot_comparison(runs, out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.stat().st_size > 10_000
+    assert [p.name for p in out.parent.iterdir()] == ["cmp.png"]
+
+
+@dataclass
+class FakeGroundTruth:
+    t: np.ndarray
+    segment_poses: np.ndarray
+    walls: list
+    tube: dict
+
+
+def test_ground_truth_is_aligned_on_the_first_pose(tmp_path: Path) -> None:
+    """World poses = a rigid offset of the optimised trajectory: alignment must undo it."""
+    d = make_folder(tmp_path, "a", {**FULL_REPORT, "log_path": str(tmp_path / "run.mcap")})
+    (tmp_path / "run.mcap").write_bytes(b"fake")
+    t, est = compare.read_tum(d / "trajectory_optimised.tum")
+    offset = np.array([5.0, -3.0, 1.2])
+    world_mid = compose(offset, est)
+    segs = np.repeat(world_mid[:, None, :], 5, axis=1)  # n = 5, middle = 2
+    segs[:, 0, :2] += 10.0  # other segments must not be used
+    wall = compose(offset, np.array([[0.0, 0.21, 0.0], [2.0, 0.21, 0.0]]))[:, :2]
+    run = compare.load_run(d, ground_truth_reader=lambda p: FakeGroundTruth(t, segs, [wall], {}))
+    assert run.ground_truth is not None
+    np.testing.assert_allclose(run.ground_truth.poses, est, atol=1e-9)
+    np.testing.assert_allclose(run.ground_truth.walls[0], [[0.0, 0.21], [2.0, 0.21]], atol=1e-9)
+    compare.plot_comparison([run], tmp_path / "gt.png")
+    assert (tmp_path / "gt.png").stat().st_size > 10_000
+
+
+def test_missing_log_is_a_note_not_an_error(tmp_path: Path) -> None:
+    d = make_folder(tmp_path, "a", {**FULL_REPORT, "log_path": "/nonexistent/run.mcap"})
+    run = compare.load_run(d, ground_truth_reader=lambda p: pytest.fail("must not be called"))
+    assert run.ground_truth is None
+    assert run.notes == ["log not found: /nonexistent/run.mcap"]
+
+
+def test_cli_compare_prints_table_and_writes_png(tmp_path: Path) -> None:
+    a = make_folder(tmp_path, "run_a", FULL_REPORT)
+    b = make_folder(tmp_path, "run_b", {**FULL_REPORT, "termination_error_raw_m": 1.25})
+    out = tmp_path / "cmp.png"
+    res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "termination_error_raw_m" in res.output
+    assert "1.25" in res.output and "0.4567" in res.output
+    assert out.is_file()
+
+
+def test_cli_compare_bad_folder_is_one_line(tmp_path: Path) -> None:
+    a = make_folder(tmp_path, "run_a", FULL_REPORT)
+    res = CliRunner().invoke(app, ["compare", str(a), str(tmp_path / "nope")])
+    assert res.exit_code != 0
+    assert res.output.strip().splitlines() == [f"error: not a folder: {tmp_path / 'nope'}"]
+    assert "Traceback" not in res.output
+
+
+def test_cli_compare_draws_ground_truth_through_the_evaluation_reader(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The CLI wires the evaluation package's reader in; here a stand-in module counts calls."""
+    log = tmp_path / "run.mcap"
+    log.write_bytes(b"fake")
+    d = make_folder(tmp_path, "a", {**FULL_REPORT, "log_path": str(log)})
+    t, est = compare.read_tum(d / "trajectory_optimised.tum")
+    calls = []
+
+    def reader(path: Path) -> FakeGroundTruth:
+        calls.append(Path(path))
+        return FakeGroundTruth(t, np.repeat(est[:, None, :], 3, axis=1), [], {})
+
+    fake = types.ModuleType("proprioslam.evaluation.ground_truth")
+    fake.read_ground_truth = reader
+    monkeypatch.setitem(sys.modules, "proprioslam.evaluation.ground_truth", fake)
+    res = CliRunner().invoke(app, ["compare", str(d), "--out", str(tmp_path / "c.png")])
+    assert res.exit_code == 0, res.output
+    assert calls == [log]
+    res = CliRunner().invoke(
+        app, ["compare", str(d), "--no-ground-truth", "--out", str(tmp_path / "c.png")]
+    )
+    assert res.exit_code == 0 and calls == [log]
