@@ -1,0 +1,219 @@
+"""Wall contours of a stable sinusoid pose (paper, Section V, Fig. 6).
+
+In a stable pose every peak and trough of the body's sinusoid presses on a wall, so cubic
+splines through the peaks and through the troughs approximate the two walls, and a spline
+through the inflection points approximates the tube's centreline. The authors' code took
+every 4th joint as a peak or trough; here they are found from the posture itself, so other
+gaits, tube widths and segment counts work:
+
+* the joint angle ``q[j]`` is the body's turning at joint ``j`` (a discrete curvature), so a
+  half-wave of the sinusoid is a run of joints whose angle has one sign (outside a small dead
+  band), and an inflection point is where the angle changes sign between two runs;
+* the apex of a half-wave (its peak or trough) is the point of the body curve farthest from
+  the chord between the half-wave's two inflection points. It lies on the outer side of the
+  bend: a run with ``q > 0`` bends left towards the head, so its apex is on the right.
+
+Peaks are the apexes on the body's left (the +y side when looking towards the head), troughs
+those on its right. Every curve runs from the tail end to the head end (the direction of
+travel), which the front/back rule of the match (Fig. 7) relies on. All points are in the
+stable pose's body frame (the robot pose of ``robot.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from proprioslam.robot import RobotModel
+
+__all__ = [
+    "ContourConfig",
+    "ContourError",
+    "Contours",
+    "SinusoidFeatures",
+    "extract_contours",
+    "find_sinusoid_features",
+    "fit_contour",
+]
+
+
+class ContourError(ValueError):
+    """The posture is not a usable stable sinusoid (too few peaks, troughs or inflections)."""
+
+
+@dataclass(frozen=True)
+class ContourConfig:
+    """How contours are extracted from a posture."""
+
+    dead_band_rad: float = 0.08  # |q| below this is neither bending left nor right
+    min_run_joints: int = 1  # a half-wave needs at least this many bent joints
+    min_points: int = 3  # fewest control points per curve (peaks, troughs, inflections)
+    include_end_halfwaves: bool = False  # the body ends are not bounded by two inflections
+    wall_offset: bool = True  # move apexes outwards by half the segment width (to the wall)
+    spacing_m: float = 0.02  # spacing of the dense polylines
+    body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes
+
+
+@dataclass
+class Contours:
+    """Dense polylines ``(K, 2)`` in the stable pose's body frame, tail end first."""
+
+    peaks: np.ndarray  # left wall
+    troughs: np.ndarray  # right wall
+    centre: np.ndarray  # centreline, through the inflection points
+    peak_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    trough_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    inflection_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+    def curves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The three curves f_cost compares, in its order: peaks, troughs, centreline."""
+        return self.peaks, self.troughs, self.centre
+
+
+@dataclass
+class SinusoidFeatures:
+    """Control points found on one posture; joint indices are fractional (0 = head joint)."""
+
+    peak_points: np.ndarray  # (P, 2), tail end first
+    trough_points: np.ndarray  # (T, 2)
+    inflection_points: np.ndarray  # (I, 2)
+    peak_index: np.ndarray  # (P,) fractional joint index of each apex
+    trough_index: np.ndarray
+    inflection_index: np.ndarray
+
+
+def _bent_runs(q: np.ndarray, dead_band: float, min_run: int) -> list[tuple[int, int, int]]:
+    """Maximal runs ``(first, last, sign)`` of joints bent one way, dead-band joints skipped."""
+    sign = np.where(q > dead_band, 1, np.where(q < -dead_band, -1, 0))
+    runs: list[list[int]] = []
+    for j, s in enumerate(sign):
+        if s == 0:
+            continue
+        if runs and runs[-1][2] == s:
+            runs[-1][1] = j  # same bend across dead-band joints: one half-wave
+        else:
+            runs.append([j, j, int(s)])
+    # Drop runs too short to be a half-wave, then merge neighbours that now share a sign.
+    merged: list[list[int]] = []
+    for r in runs:
+        if int(np.count_nonzero(sign[r[0] : r[1] + 1] == r[2])) < min_run:
+            continue
+        if merged and merged[-1][2] == r[2]:
+            merged[-1][1] = r[1]
+        else:
+            merged.append(list(r))
+    return [(a, b, s) for a, b, s in merged]
+
+
+def find_sinusoid_features(
+    q: np.ndarray, robot: RobotModel, cfg: ContourConfig | None = None
+) -> SinusoidFeatures:
+    """Peaks, troughs and inflection points of one posture, detected from its joint angles."""
+    cfg = cfg or ContourConfig()
+    q = np.asarray(q, dtype=float)
+    if q.shape != (robot.n_joints,):
+        raise ContourError(f"posture has {q.shape} joint angles, robot has {robot.n_joints}")
+    if not np.all(np.isfinite(q)):
+        raise ContourError("posture has non-finite joint angles")
+    joints = robot.joint_positions(q)  # (n-1, 2), head joint first
+    idx = np.arange(robot.n_joints, dtype=float)
+    body = CubicSpline(idx, joints, bc_type="natural")  # smooth body curve over joint index
+
+    runs = _bent_runs(q, cfg.dead_band_rad, cfg.min_run_joints)
+    # Inflection between consecutive opposite runs: linear zero crossing of q.
+    inflections = []
+    for (_, a_last, _), (b_first, _, _) in zip(runs[:-1], runs[1:], strict=True):
+        # Sign changes of q between the two runs (dead-band joints may hold several when
+        # noisy): interpolate the middle one linearly.
+        ks = [k for k in range(a_last, b_first) if q[k] * q[k + 1] <= 0.0 and q[k] != q[k + 1]]
+        if not ks:  # cannot happen for opposite runs; kept so the index stays defined
+            ks = [a_last]
+        k = ks[len(ks) // 2]
+        inflections.append(k + q[k] / (q[k] - q[k + 1]))
+
+    peaks: list[tuple[float, np.ndarray]] = []
+    troughs: list[tuple[float, np.ndarray]] = []
+    last = float(robot.n_joints - 1)
+    for r, (_, _, sgn) in enumerate(runs):
+        lo = inflections[r - 1] if r > 0 else None
+        hi = inflections[r] if r < len(runs) - 1 else None
+        if (lo is None or hi is None) and not cfg.include_end_halfwaves:
+            continue
+        lo = 0.0 if lo is None else lo
+        hi = last if hi is None else hi
+        if hi - lo < 1e-9:
+            continue
+        s = np.linspace(lo, hi, max(3, int(np.ceil((hi - lo) * cfg.body_samples_per_segment))))
+        pts = body(s)
+        chord = pts[-1] - pts[0]
+        length = float(np.hypot(*chord))
+        if length < 1e-9:
+            continue
+        # The chord runs from the head-side end to the tail-side end; signed distance > 0
+        # means the point is on the chord's left, i.e. on the body's right looking headwards.
+        rel = pts - pts[0]
+        signed = (chord[0] * rel[:, 1] - chord[1] * rel[:, 0]) / length
+        k = int(np.argmax(signed * sgn))
+        if signed[k] * sgn <= 0.0 or k in (0, len(s) - 1):
+            continue  # no apex strictly inside the half-wave: not a peak or trough
+        apex = pts[k]
+        normal = np.array([-chord[1], chord[0]]) / length * sgn  # outwards, away from chord
+        if cfg.wall_offset:
+            apex = apex + 0.5 * robot.segment_width * normal
+        # q > 0 bends left towards the head: apex on the body's right, the trough wall.
+        (troughs if sgn > 0 else peaks).append((float(s[k]), apex))
+
+    def _tail_first(items: list[tuple[float, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        items = sorted(items, key=lambda it: -it[0])
+        index = np.array([it[0] for it in items], dtype=float)
+        pts = np.array([it[1] for it in items], dtype=float).reshape(-1, 2)
+        return pts, index
+
+    peak_pts, peak_idx = _tail_first(peaks)
+    trough_pts, trough_idx = _tail_first(troughs)
+    infl_idx = np.sort(np.asarray(inflections, dtype=float))[::-1]
+    infl_pts = body(infl_idx).reshape(-1, 2) if infl_idx.size else np.zeros((0, 2))
+    return SinusoidFeatures(peak_pts, trough_pts, infl_pts, peak_idx, trough_idx, infl_idx)
+
+
+def fit_contour(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Cubic spline through control points (chord-length parameter), as a dense polyline."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        raise ContourError(f"a contour needs at least 2 control points, got {len(points)}")
+    steps = np.hypot(*np.diff(points, axis=0).T)
+    if np.any(steps < 1e-9):
+        raise ContourError("contour control points coincide")
+    u = np.concatenate([[0.0], np.cumsum(steps)])
+    n = max(2, int(np.ceil(u[-1] / spacing)) + 1)
+    uu = np.linspace(0.0, u[-1], n)
+    if len(points) == 2:
+        return points[0] + (points[1] - points[0]) * (uu / u[-1])[:, None]
+    return CubicSpline(u, points, bc_type="natural")(uu)
+
+
+def extract_contours(
+    q: np.ndarray, robot: RobotModel, cfg: ContourConfig | None = None
+) -> Contours:
+    """The three contours of a stable sinusoid pose; raises ContourError if it is not one."""
+    cfg = cfg or ContourConfig()
+    f = find_sinusoid_features(q, robot, cfg)
+    for name, pts in (
+        ("peaks", f.peak_points),
+        ("troughs", f.trough_points),
+        ("inflection points", f.inflection_points),
+    ):
+        if len(pts) < max(2, cfg.min_points):
+            raise ContourError(
+                f"posture has {len(pts)} {name}, a stable sinusoid pose needs {cfg.min_points}"
+            )
+    return Contours(
+        peaks=fit_contour(f.peak_points, cfg.spacing_m),
+        troughs=fit_contour(f.trough_points, cfg.spacing_m),
+        centre=fit_contour(f.inflection_points, cfg.spacing_m),
+        peak_points=f.peak_points,
+        trough_points=f.trough_points,
+        inflection_points=f.inflection_points,
+    )

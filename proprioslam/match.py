@@ -1,0 +1,511 @@
+"""Contour matching of two stable poses (paper, Section V: Algorithm 2, f_cost, Fig. 7).
+
+Two stable poses that overlap in the tube see the same walls. Their contours (peaks, troughs,
+centreline; ``contour.py``) are compared by ``f_match`` (Algorithm 2) and summed into
+``f_cost``; minimising f_cost over the relative pose ``(x, y, theta)`` of the later pose in the
+earlier one's frame, from the odometry guess, measures the odometry's error.
+
+* ``f_match_paper`` is Algorithm 2 written literally (Python loops, one point at a time); it
+  is the reference. ``f_match`` is the same function, vectorised (closed-form point-to-segment
+  distances over the whole polyline at once); a test shows they agree.
+* The match optimiser is either the paper's Nelder-Mead on f_cost or (default) a
+  Levenberg-Marquardt least-squares fit of the 2k signed distances of each curve, with an
+  analytic Jacobian, restarted from a few offsets only if the first fit is bad.
+* The paper gives no uncertainty. Here the covariance is the Gauss-Newton one at the minimum:
+  information ``J^T W J / sigma^2`` with sigma^2 the weighted residual variance (floored), the
+  weights making it independent of k (the samples of one section count as ``length / l_c``
+  independent measurements), plus a weak prior so that a direction the contours cannot see
+  (along a straight tube) gets a huge variance instead of none: the odometry wins there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares, minimize
+
+from proprioslam.contour import Contours
+from proprioslam.robot import relative, transform_points, wrap_angle
+
+__all__ = [
+    "Match",
+    "MatchConfig",
+    "f_cost",
+    "f_cost_paper",
+    "f_match",
+    "f_match_paper",
+    "match_consecutive",
+    "match_stable_poses",
+]
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Contour matching settings (paper: k = 10, Nelder-Mead)."""
+
+    k: int = 10  # uniform points per section (Algorithm 2)
+    optimiser: str = "lsq"  # "lsq" (Levenberg-Marquardt, analytic Jacobian) | "nelder-mead"
+    paper_cost: bool = False  # Nelder-Mead only: evaluate the literal Algorithm 2 (slow)
+    # Restarts of the least-squares fit, tried only when the fit from the guess is rejected
+    # for its residual: offsets (dx, dy, dtheta) added to the guess.
+    restarts: tuple[tuple[float, float, float], ...] = (
+        (0.15, 0.0, 0.0),
+        (-0.15, 0.0, 0.0),
+        (0.0, 0.0, math.radians(6.0)),
+        (0.0, 0.0, -math.radians(6.0)),
+    )
+    lsq_max_nfev: int = 200
+    nm_initial_step: tuple[float, float, float] = (0.05, 0.05, math.radians(3.0))
+    nm_xatol: float = 1e-5
+    nm_fatol: float = 1e-7
+    nm_max_fev: int = 3000
+    # Rejection of bad fits.
+    max_rms_m: float = 0.03  # residual RMS over all 6k distances
+    min_overlap_m: float = 0.8  # shortest compared section over the three curves
+    max_shift_m: float = 0.6  # distance of the fit from the odometry guess
+    max_rotation_rad: float = math.radians(20.0)
+    # Covariance.
+    sigma_floor_m: float = 0.005  # the contours are not better than this
+    correlation_length_m: float = 0.5  # samples closer than this are not independent
+    weak_prior_sigma: tuple[float, float, float] = (10.0, 10.0, math.pi)
+
+
+@dataclass
+class Match:
+    """A contour match: the pose of stable pose ``j`` in stable pose ``i``'s frame."""
+
+    i: int
+    j: int
+    rel: np.ndarray
+    cov: np.ndarray
+    cost: float  # f_cost at rel (sum of the 6k distances, paper's definition)
+    accepted: bool
+    reason: str  # "ok" or why the fit was rejected
+    rms_m: float = math.nan
+    overlap_m: float = math.nan
+    n_evals: int = 0
+    guess: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+
+
+# ------------------------------------------------------------------------ reference version
+def _closest_ref(p: tuple[float, float], poly: list[tuple[float, float]]) -> tuple[float, float]:
+    """closest(): the point of a polyline nearest to ``p``, one segment at a time."""
+    if len(poly) == 1:
+        return poly[0]
+    best, best_d = poly[0], math.inf
+    for (ax, ay), (bx, by) in zip(poly[:-1], poly[1:], strict=True):
+        dx, dy = bx - ax, by - ay
+        dd = dx * dx + dy * dy
+        t = 0.0 if dd == 0.0 else ((p[0] - ax) * dx + (p[1] - ay) * dy) / dd
+        t = min(1.0, max(0.0, t))
+        cx, cy = ax + t * dx, ay + t * dy
+        d = math.hypot(p[0] - cx, p[1] - cy)
+        if d < best_d:
+            best, best_d = (cx, cy), d
+    return best
+
+
+def _arc_of_ref(p: tuple[float, float], poly: list[tuple[float, float]]) -> float:
+    """Arc length along ``poly`` of the point nearest to ``p``."""
+    best_s, best_d, s = 0.0, math.inf, 0.0
+    for (ax, ay), (bx, by) in zip(poly[:-1], poly[1:], strict=True):
+        dx, dy = bx - ax, by - ay
+        seg = math.hypot(dx, dy)
+        t = 0.0 if seg == 0.0 else ((p[0] - ax) * dx + (p[1] - ay) * dy) / (seg * seg)
+        t = min(1.0, max(0.0, t))
+        d = math.hypot(p[0] - ax - t * dx, p[1] - ay - t * dy)
+        if d < best_d:
+            best_s, best_d = s + t * seg, d
+        s += seg
+    return best_s
+
+
+def _point_at_ref(poly: list[tuple[float, float]], s: float) -> tuple[float, float]:
+    acc = 0.0
+    for (ax, ay), (bx, by) in zip(poly[:-1], poly[1:], strict=True):
+        seg = math.hypot(bx - ax, by - ay)
+        if acc + seg >= s and seg > 0.0:
+            t = (s - acc) / seg
+            return ax + t * (bx - ax), ay + t * (by - ay)
+        acc += seg
+    return poly[-1]
+
+
+def _cut_ref(poly: list[tuple[float, float]], s0: float, s1: float) -> list[tuple[float, float]]:
+    """The piece of a polyline between arc lengths s0 <= s1, as a polyline."""
+    out = [_point_at_ref(poly, s0)]
+    acc = 0.0
+    for (ax, ay), (bx, by) in zip(poly[:-1], poly[1:], strict=True):
+        acc += math.hypot(bx - ax, by - ay)
+        if s0 < acc < s1:
+            out.append((bx, by))
+    out.append(_point_at_ref(poly, s1))
+    return out
+
+
+def _length_ref(poly: list[tuple[float, float]]) -> float:
+    return sum(
+        math.hypot(bx - ax, by - ay) for (ax, ay), (bx, by) in zip(poly[:-1], poly[1:], strict=True)
+    )
+
+
+def _uniform_points_ref(k: int, poly: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """uniformPoints(): k points evenly spaced in arc length, both ends included."""
+    length = _length_ref(poly)
+    if k == 1:
+        return [_point_at_ref(poly, 0.5 * length)]
+    return [_point_at_ref(poly, length * i / (k - 1)) for i in range(k)]
+
+
+def _find_sections_ref(front: list, back: list) -> tuple[list, list]:
+    """findSections() with the front/back rule of Fig. 7 (curves run tail to head).
+
+    Front section: from the front curve's origin o1 to its point closest to the back curve's
+    terminus t2. Back section: from its point closest to o1 to its terminus t2.
+    """
+    o1, t2 = front[0], back[-1]
+    b1 = _arc_of_ref(t2, front)
+    a2 = _arc_of_ref(o1, back)
+    return _cut_ref(front, 0.0, b1), _cut_ref(back, a2, _length_ref(back))
+
+
+def f_match_paper(front: np.ndarray, back: np.ndarray, k: int = 10) -> float:
+    """Algorithm 2, literally: sections, k uniform points on each, closest distances summed."""
+    g1 = [(float(x), float(y)) for x, y in np.asarray(front, dtype=float)]
+    g2 = [(float(x), float(y)) for x, y in np.asarray(back, dtype=float)]
+    s1, s2 = _find_sections_ref(g1, g2)
+    xs = _uniform_points_ref(k, s1)
+    ys = _uniform_points_ref(k, s2)
+    c1 = sum(math.dist(x, _closest_ref(x, s2)) for x in xs)
+    c2 = sum(math.dist(y, _closest_ref(y, s1)) for y in ys)
+    return c1 + c2
+
+
+# ------------------------------------------------------------------------ fast version
+class _Polylines:
+    """Several polylines padded to one length, so that one numpy call handles them all."""
+
+    def __init__(self, curves: list[np.ndarray]) -> None:
+        curves = [np.asarray(c, dtype=float).reshape(-1, 2) for c in curves]
+        if any(len(c) < 2 for c in curves):
+            raise ValueError("a contour needs at least 2 points")
+        n = max(len(c) for c in curves)
+        self.pts = np.stack([np.vstack([c, np.repeat(c[-1:], n - len(c), 0)]) for c in curves])
+        seg = np.diff(self.pts, axis=1)  # (B, S, 2); padding gives zero-length segments
+        self.length = np.hypot(seg[..., 0], seg[..., 1])
+        self.u = seg / np.where(self.length > 0.0, self.length, np.inf)[..., None]
+        self.arc = np.concatenate([np.zeros((len(curves), 1)), np.cumsum(self.length, 1)], 1)
+        self.total = self.arc[:, -1]
+        self.last = np.array([len(c) - 1 for c in curves])
+        # For one np.interp over all curves: arcs shifted apart so they stay increasing.
+        self.shift = (np.arange(len(curves)) * (self.total.max() + 1.0))[:, None]
+        self.flat_arc = (self.arc + self.shift).ravel()
+
+    def tangent_at(self, s: np.ndarray) -> np.ndarray:
+        """Unit tangents (own frame) of the segments holding arc lengths ``s`` (B, m)."""
+        j = np.stack([np.searchsorted(self.arc[i], s[i], "right") - 1 for i in range(len(s))])
+        j = np.clip(j, 0, (self.last - 1)[:, None])
+        return self.u[np.arange(len(s))[:, None], j]
+
+    def at(self, s: np.ndarray) -> np.ndarray:
+        """Points at arc lengths ``s`` (B, m), own frame; shape (B, m, 2)."""
+        q = (s + self.shift).ravel()
+        x = np.interp(q, self.flat_arc, self.pts[..., 0].ravel())
+        y = np.interp(q, self.flat_arc, self.pts[..., 1].ravel())
+        return np.stack([x, y], -1).reshape(s.shape + (2,))
+
+
+def _closest(x, a, u, arc, length, s0, s1):
+    """Closest points of queries ``x`` (B, m, 2) on polylines (vertices ``a`` (B, S+1, 2),
+    unit tangents ``u`` (B, S, 2)) restricted to the arc-length pieces ``s0..s1`` (B,).
+
+    Closed-form point-to-segment distances over all segments at once. Returns the closest
+    points (B, m, 2), their arc lengths (B, m) and their segments' left normals (B, m, 2).
+    """
+    a0 = a[:, :-1]
+    start = arc[:, :-1]
+    lo = np.maximum(s0[:, None] - start, 0.0)  # the part of each segment inside the piece,
+    hi = np.minimum(s1[:, None] - start, length)  # in arc length from the segment's start
+    valid = (length > 0.0) & (hi >= lo)
+    rx = x[:, :, None, 0] - a0[:, None, :, 0]  # (B, m, S)
+    ry = x[:, :, None, 1] - a0[:, None, :, 1]
+    proj = rx * u[:, None, :, 0] + ry * u[:, None, :, 1]
+    tau = np.minimum(np.maximum(proj, lo[:, None]), hi[:, None])
+    d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
+    d2 = np.where(valid[:, None], d2, np.inf)
+    best = np.argmin(d2, axis=-1)  # (B, m)
+    tb = np.take_along_axis(tau, best[..., None], -1)[..., 0]
+    bi = np.arange(len(x))[:, None]
+    ub = u[bi, best]
+    foot = a0[bi, best] + tb[..., None] * ub
+    return foot, start[bi, best] + tb, np.stack([-ub[..., 1], ub[..., 0]], -1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b (z component) = b . J a: the rate of b . p when p turns about the origin."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+class _Problem:
+    """f_match over several curve pairs at once: 2k signed distances per pair, the Jacobian
+    with respect to the pose (x, y, theta) of b's curves in a's frame, and the weights."""
+
+    def __init__(self, curves_a: list, curves_b: list, k: int, b_front: bool) -> None:
+        if k < 1:
+            raise ValueError(f"k must be at least 1, got {k}")
+        self.k = k
+        self.b_front = b_front
+        self.n = len(curves_a)
+        pa, pb = _Polylines(list(curves_a)), _Polylines(list(curves_b))
+        self.pa, self.pb = pa, pb
+        # Own-frame polylines stacked as [front; back] so that findSections is one call.
+        front, back = (pb, pa) if b_front else (pa, pb)
+        self.stack = _Polylines(
+            [front.pts[i, : front.last[i] + 1] for i in range(self.n)]
+            + [back.pts[i, : back.last[i] + 1] for i in range(self.n)]
+        )
+        st = self.stack
+        self.on_b = np.r_[np.full(self.n, b_front), np.full(self.n, not b_front)]  # rows of b
+        self.swap = np.r_[np.arange(self.n, 2 * self.n), np.arange(self.n)]  # [back; front]
+        self.end_idx = np.r_[st.last[self.n :], np.zeros(self.n, dtype=int)]  # t2 of back, o1
+        self.full0 = np.zeros(2 * self.n)
+        self.frac = np.linspace(0.0, 1.0, k) if k > 1 else np.array([0.5])
+        self.n_evals = 0
+        self._key: bytes | None = None
+        self._val: tuple | None = None
+
+    def evaluate(self, xi: np.ndarray):
+        """Residuals (2kn,), Jacobian (2kn, 3), weights (2kn,), shortest section length."""
+        xi = np.asarray(xi, dtype=float)
+        key = xi.tobytes()
+        if key == self._key:
+            return self._val
+        self.n_evals += 1
+        st, n, k = self.stack, self.n, self.k
+        t = xi[:2]
+        c, s = math.cos(xi[2]), math.sin(xi[2])
+        rot = np.array([[c, -s], [s, c]])
+        mask = self.on_b[:, None, None]
+        pts = np.where(mask, st.pts @ rot.T + t, st.pts)  # all curves in a's frame
+        u = np.where(mask, st.u @ rot.T, st.u)
+        # findSections: b1 = front's arc closest to t2 (back's end), a2 = back's arc closest
+        # to o1 (front's start); queries in rows [front; back] look at the other curve.
+        ends = pts[self.swap, self.end_idx][:, None, :]  # row i: the other curve's end point
+        _, arc_end, n_end = _closest(ends, pts, u, st.arc, st.length, self.full0, st.total)
+        arc_end = arc_end[:, 0]
+        b1, a2 = arc_end[:n], arc_end[n:]
+        # How the section bounds slide with the pose: the foot's arc moves by u . (dp - dC)
+        # (p the query, C the curve; whichever of them belongs to b moves rigidly).
+        u_end = np.stack([n_end[:, 0, 1], -n_end[:, 0, 0]], -1)
+        lever = ends[:, 0, :] - t
+        d_bound = np.stack([u_end[:, 0], u_end[:, 1], _cross(lever, u_end)], -1)
+        d_bound *= np.where(self.on_b[self.swap], 1.0, -1.0)[:, None]
+        inside = (arc_end > 1e-12) & (arc_end < st.total - 1e-12)
+        d_bound *= inside[:, None]  # a foot stuck at a curve's end does not slide
+        s0 = np.r_[np.zeros(n), a2]  # sections: front [0, b1], back [a2, end]
+        s1 = np.r_[b1, st.total[n:]]
+        # uniformPoints: k points on each section (own frame, then placed).
+        s_samp = s0[:, None] + (s1 - s0)[:, None] * self.frac
+        samples = st.at(s_samp)
+        samples = np.where(mask, samples @ rot.T + t, samples)
+        # closest: each section's samples against the other curve's section.
+        o = self.swap
+        foot, foot_arc, normal = _closest(
+            samples, pts[o], u[o], st.arc[o], st.length[o], s0[o], s1[o]
+        )
+        v = samples - foot
+        d = np.hypot(v[..., 0], v[..., 1])
+        side = np.where(np.sum(v * normal, -1) < 0.0, -1.0, 1.0)
+        r = side * d
+        e = np.where((d > 1e-12)[..., None], v / np.maximum(d, 1e-300)[..., None], normal)
+        e = e * np.where(d > 1e-12, side, 1.0)[..., None]
+        # dr = e . (dx - dc); a point of b moves rigidly: d/dt = I, d/dtheta = J (p - t).
+        moving = np.where(mask, samples, foot) - t
+        sign = np.where(self.on_b, 1.0, -1.0)[:, None]
+        jac = np.stack([e[..., 0], e[..., 1], _cross(moving, e)], -1)
+        jac = jac * sign[..., None]
+        # The samples slide along their own curve as the section bounds move (front samples
+        # with b1, back samples with a2), and a foot clamped at a sliding bound slides too.
+        rows = np.arange(2 * n)[:, None]
+        u_s = st.tangent_at(s_samp)
+        u_s = np.where(mask, u_s @ rot.T, u_s)
+        share = np.where(rows < n, self.frac, 1.0 - self.frac)
+        jac += (np.sum(e * u_s, -1) * share)[..., None] * d_bound[:, None, :]
+        u_foot = np.stack([normal[..., 1], -normal[..., 0]], -1)
+        clamped = np.where(
+            rows < n,
+            np.abs(foot_arc - s0[o][:, None]) < 1e-12,  # front samples: back section start a2
+            np.abs(foot_arc - s1[o][:, None]) < 1e-12,  # back samples: front section end b1
+        )
+        jac -= (np.sum(e * u_foot, -1) * clamped)[..., None] * d_bound[o][:, None, :]
+        # Each section's k samples stand for (length / l_c) independent measurements; the two
+        # directions of one pair measure the same overlap, hence the half.
+        lengths = s1 - s0
+        w = np.repeat(lengths / (2.0 * k), k)
+        val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
+        self._key, self._val = key, val
+        return val
+
+    def cost(self, xi: np.ndarray) -> float:
+        """f_cost (the sum of distances of Algorithm 2) at ``xi``."""
+        return float(np.sum(np.abs(self.evaluate(xi)[0])))
+
+
+def f_match(front: np.ndarray, back: np.ndarray, k: int = 10) -> float:
+    """Algorithm 2, vectorised; the same value as ``f_match_paper``."""
+    return _Problem([back], [front], k, b_front=True).cost(np.zeros(3))
+
+
+def _front_is_b(guess: np.ndarray) -> bool:
+    """Fig. 7's front curve is the pose further along the travel (head, +x) direction."""
+    return bool(guess[0] >= 0.0)
+
+
+def f_cost(a: Contours, b: Contours, rel: np.ndarray, k: int = 10, b_front: bool = True) -> float:
+    """f_cost = f_match(peaks) + f_match(troughs) + f_match(centreline), b placed at ``rel``."""
+    return _Problem(a.curves(), b.curves(), k, b_front).cost(np.asarray(rel, dtype=float))
+
+
+def f_cost_paper(
+    a: Contours, b: Contours, rel: np.ndarray, k: int = 10, b_front: bool = True
+) -> float:
+    """f_cost with the literal Algorithm 2 (the reference; slow)."""
+    total = 0.0
+    for ca, cb in zip(a.curves(), b.curves(), strict=True):
+        cb = transform_points(rel, cb)
+        total += f_match_paper(cb, ca, k) if b_front else f_match_paper(ca, cb, k)
+    return total
+
+
+def _fit_lsq(problem: _Problem, x0: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    res = least_squares(
+        lambda x: problem.evaluate(x)[0],
+        x0,
+        jac=lambda x: problem.evaluate(x)[1],
+        method="lm",
+        max_nfev=cfg.lsq_max_nfev,
+        xtol=1e-10,
+        ftol=1e-10,
+    )
+    return res.x
+
+
+def _fit_nelder_mead(
+    problem: _Problem, a: Contours, b: Contours, x0: np.ndarray, cfg: MatchConfig
+) -> tuple[np.ndarray, int]:
+    if cfg.paper_cost:
+
+        def fun(x: np.ndarray) -> float:
+            return f_cost_paper(a, b, x, cfg.k, problem.b_front)
+    else:
+        fun = problem.cost
+    simplex = np.vstack([x0] + [x0 + np.eye(3)[i] * cfg.nm_initial_step[i] for i in range(3)])
+    res = minimize(
+        fun,
+        x0,
+        method="Nelder-Mead",
+        options={
+            "initial_simplex": simplex,
+            "xatol": cfg.nm_xatol,
+            "fatol": cfg.nm_fatol,
+            "maxfev": cfg.nm_max_fev,
+        },
+    )
+    return res.x, int(res.nfev)
+
+
+def _covariance(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Gauss-Newton covariance at the minimum, k-independent, with a weak prior."""
+    w = w / cfg.correlation_length_m
+    dof = max(float(np.sum(w)) - 3.0, 1.0)
+    sigma2 = max(float(np.sum(w * r * r)) / dof, cfg.sigma_floor_m**2)
+    info = (jac * w[:, None]).T @ jac / sigma2
+    info += np.diag(1.0 / np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
+    cov = np.linalg.inv(info)
+    return 0.5 * (cov + cov.T)
+
+
+def match_contours(
+    a: Contours, b: Contours, guess: np.ndarray, cfg: MatchConfig | None = None
+) -> tuple[np.ndarray, np.ndarray, float, bool, str, dict]:
+    """Fit the pose of b's contours in a's frame from ``guess``; see ``match_stable_poses``."""
+    cfg = cfg or MatchConfig()
+    guess = np.asarray(guess, dtype=float).copy()
+    problem = _Problem(a.curves(), b.curves(), cfg.k, _front_is_b(guess))
+    nfev = 0
+    if cfg.optimiser == "lsq":
+        xi = _fit_lsq(problem, guess, cfg)
+        r = problem.evaluate(xi)[0]
+        rms = float(np.sqrt(np.mean(r * r)))
+        if rms > cfg.max_rms_m:
+            for off in cfg.restarts:
+                cand = _fit_lsq(problem, guess + np.asarray(off), cfg)
+                rc = problem.evaluate(cand)[0]
+                rms_c = float(np.sqrt(np.mean(rc * rc)))
+                if rms_c < rms:
+                    xi, rms = cand, rms_c
+                if rms <= cfg.max_rms_m:
+                    break
+    elif cfg.optimiser == "nelder-mead":
+        xi, nfev = _fit_nelder_mead(problem, a, b, guess, cfg)
+    else:
+        raise ValueError(f"unknown match optimiser {cfg.optimiser!r}: use 'lsq' or 'nelder-mead'")
+    xi = np.array([xi[0], xi[1], float(wrap_angle(xi[2]))])
+    r, jac, w, overlap = problem.evaluate(xi)
+    nfev = max(nfev, problem.n_evals)
+    rms = float(np.sqrt(np.mean(r * r)))
+    cost = float(np.sum(np.abs(r)))
+    shift = float(np.hypot(*(xi[:2] - guess[:2])))
+    turn = abs(float(wrap_angle(xi[2] - guess[2])))
+    if not (np.all(np.isfinite(xi)) and math.isfinite(cost)):
+        accepted, reason = False, "optimiser failed: non-finite result"
+    elif overlap < cfg.min_overlap_m:
+        accepted, reason = False, f"overlap {overlap:.2f} m < {cfg.min_overlap_m:.2f} m"
+    elif rms > cfg.max_rms_m:
+        accepted, reason = False, f"residual rms {rms:.3f} m > {cfg.max_rms_m:.3f} m"
+    elif shift > cfg.max_shift_m:
+        accepted, reason = False, f"moved {shift:.2f} m from the guess > {cfg.max_shift_m:.2f} m"
+    elif turn > cfg.max_rotation_rad:
+        accepted, reason = (
+            False,
+            f"turned {math.degrees(turn):.1f} deg from the guess "
+            f"> {math.degrees(cfg.max_rotation_rad):.1f} deg",
+        )
+    else:
+        accepted, reason = True, "ok"
+    cov = _covariance(r, jac, w, cfg)
+    return xi, cov, cost, accepted, reason, {"rms_m": rms, "overlap_m": overlap, "n_evals": nfev}
+
+
+def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) -> Match:
+    """Match stable pose ``b`` against ``a`` (paper Section V) from the odometry guess.
+
+    ``guess`` is b's pose in a's frame from the motion model; the result's ``rel`` is the
+    contour fit, ``cov`` its covariance, ``accepted``/``reason`` the rejection verdict.
+    """
+    guess = np.asarray(guess, dtype=float)
+    rel, cov, cost, accepted, reason, info = match_contours(a.contours, b.contours, guess, cfg)
+    return Match(
+        i=int(a.index),
+        j=int(b.index),
+        rel=rel,
+        cov=cov,
+        cost=cost,
+        accepted=accepted,
+        reason=reason,
+        rms_m=info["rms_m"],
+        overlap_m=info["overlap_m"],
+        n_evals=info["n_evals"],
+        guess=guess.copy(),
+    )
+
+
+def match_consecutive(stable_poses: list, motion, cfg: MatchConfig | None = None) -> list[Match]:
+    """Match every stable pose with the next one, the guess taken from the raw trajectory."""
+    out = []
+    for a, b in zip(stable_poses[:-1], stable_poses[1:], strict=True):
+        guess = relative(motion.poses[a.index], motion.poses[b.index])
+        out.append(match_stable_poses(a, b, guess, cfg))
+    return out
