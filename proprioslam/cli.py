@@ -137,3 +137,60 @@ def compare_command(
         for note in run.notes:
             typer.echo(f"note: {run.name}: {note}", err=True)
     typer.echo(f"wrote {out}")
+
+
+@app.command("sweep")
+def sweep_command(
+    param: str = typer.Option(
+        ..., "--param", help="Swept parameter: wall-friction, segment-length or segment-width."
+    ),
+    values: str = typer.Option(..., "--values", help="Comma-separated values, e.g. 0.1,0.3,0.6."),
+    tubes: int = typer.Option(10, "--tubes", help="Random tubes (seeds first-seed, +1, ...)."),
+    first_seed: int = typer.Option(0, "--first-seed", help="Seed of the first tube."),
+    length: float = typer.Option(20.0, "--length", help="Tube length after the canal (m)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes (one run each)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Sweep folder; an existing one resumes."),
+) -> None:
+    """Run the paper's Fig. 10 experiment: record and map every (value, tube), resumably."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.table import Table
+
+    from proprioslam.sweep import SweepError, make_grid, parse_values, run_sweep, summarise
+
+    try:
+        if jobs < 1:
+            raise SweepError(f"--jobs must be at least 1, got {jobs}")
+        if tubes < 1:
+            raise SweepError(f"--tubes must be at least 1, got {tubes}")
+        seeds = range(first_seed, first_seed + tubes)
+        specs = make_grid(param, parse_values(values), seeds, length)
+    except SweepError as exc:
+        fail(str(exc))
+    console = Console(stderr=True)
+    columns = ("{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task(f"sweep {param}", total=len(specs))
+
+        def advance(done: int, total: int, row: dict, skipped: bool) -> None:
+            bar.update(task, completed=done)
+            if row.get("status") != "ok":
+                bar.console.print(f"run {row['value']:g} seed {row['seed']}: {row['status']}")
+
+        rows = run_sweep(specs, out, jobs=jobs, progress=advance)
+    table = Table(title=f"termination error (m) by {param}")
+    for col in ("value", "runs", "failed", "raw median [q1, q3]", "optimised median [q1, q3]"):
+        table.add_column(col, justify="right")
+    for s in summarise(rows):
+        cells = []
+        for which in ("raw", "optimised"):
+            if f"median_{which}_m" in s:
+                cells.append(
+                    f"{s[f'median_{which}_m']:.3f} [{s[f'q1_{which}_m']:.3f}, "
+                    f"{s[f'q3_{which}_m']:.3f}]"
+                )
+            else:
+                cells.append("-")
+        table.add_row(f"{s['value']:g}", str(s["n_runs"]), str(s["n_failed"]), *cells)
+    Console().print(table)
+    typer.echo(f"wrote {out}/results.csv")
