@@ -1,0 +1,177 @@
+"""Bench: wall-clock time and peak memory of `proprioslam map` against tube length.
+
+Why: the goal is a 20 m run mapped in < 3 s and < 500 MB on a laptop-class core, so that a
+whole Fig. 10 sweep is dominated by simulation, not by mapping. Each measurement is the real
+command in a child process (interpreter start-up and imports included, as a user sees it);
+peak memory is that child's own maximum resident set size (`os.wait4` rusage), so repeats do
+not contaminate each other.
+
+Logs are recorded once (`proprioslam record`) into bench/results/logs/ and reused.
+
+    .venv/bin/python bench/map_speed.py [--lengths 5,10,20] [--repeats 3] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+GOAL = {"length_m": 20.0, "wall_s": 3.0, "peak_rss_mb": 500.0}
+
+
+def machine() -> dict:
+    """What the numbers were measured on."""
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem_gb = None
+    try:
+        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
+    except (ValueError, OSError):
+        pass
+    return {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu": cpu,
+        "n_cpus": os.cpu_count(),
+        "memory_gb": None if mem_gb is None else round(mem_gb, 1),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
+
+
+def tool(name: str) -> str:
+    """The venv's console script next to this interpreter (falls back to PATH)."""
+    path = Path(sys.executable).parent / name
+    return str(path) if path.exists() else shutil.which(name) or name
+
+
+def measure(cmd: list[str]) -> tuple[float, float, int]:
+    """Run `cmd` as a child: (wall seconds, its peak RSS in MB, exit status)."""
+    with tempfile.TemporaryFile() as err_file:  # a file, not a pipe: no deadlock on chatter
+        start = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        err_file.seek(0)
+        err = err_file.read().decode(errors="replace")
+    if proc.returncode != 0:
+        last = (err.strip().splitlines() or ["?"])[-1]
+        raise SystemExit(f"error: {' '.join(cmd)} failed: {last}")
+    return wall, usage.ru_maxrss / 1024.0, proc.returncode  # ru_maxrss is in KiB on Linux
+
+
+def ensure_log(length: float, seed: int, logs: Path) -> tuple[Path, float | None]:
+    """The bench log for one tube length, recorded now if missing (returns record seconds)."""
+    log = logs / f"tube_L{length:g}_seed{seed}.mcap"
+    if log.is_file():
+        return log, None
+    logs.mkdir(parents=True, exist_ok=True)
+    cmd = [tool("proprioslam"), "record", "--seed", str(seed), "--length", f"{length:g}"]
+    start = time.perf_counter()
+    res = subprocess.run([*cmd, "--out", str(log)], capture_output=True, text=True)
+    if res.returncode != 0:
+        last = (res.stderr.strip().splitlines() or ["?"])[-1]
+        raise SystemExit(f"error: recording {log.name} failed: {last}")
+    return log, time.perf_counter() - start
+
+
+def bench_one(log: Path, repeats: int) -> dict:
+    """Map `log` `repeats` times; medians, all samples, and the pipeline's stage timings."""
+    walls, rss, stages = [], [], []
+    report: dict = {}
+    with tempfile.TemporaryDirectory(prefix="map-speed-") as tmp:
+        out = Path(tmp) / "map"
+        for _ in range(repeats):
+            cmd = [tool("proprioslam"), "map", str(log), "--out", str(out), "--force"]
+            wall, peak, _ = measure(cmd)
+            walls.append(wall)
+            rss.append(peak)
+            report = json.loads((out / "report.json").read_text())
+            stages.append(report.get("timing_s", {}))
+    stage_names = sorted({k for s in stages for k in s})
+    return {
+        "log": str(log.relative_to(HERE.parent)) if log.is_relative_to(HERE.parent) else str(log),
+        "log_size_mb": round(log.stat().st_size / 1e6, 2),
+        "n_samples": report.get("n_samples"),
+        "duration_s": report.get("duration_s"),
+        "path_length_raw_m": report.get("path_length_raw_m"),
+        "n_stable_poses": report.get("n_stable_poses"),
+        "n_matches": report.get("n_matches"),
+        "wall_s_median": round(statistics.median(walls), 3),
+        "wall_s_all": [round(w, 3) for w in walls],
+        "peak_rss_mb_max": round(max(rss), 1),
+        "pipeline_timing_s_median": {
+            k: round(statistics.median(s.get(k, 0.0) for s in stages), 4) for k in stage_names
+        },
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lengths", default="5,10,20", help="tube lengths (m), comma-separated")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0, help="tube seed of every bench log")
+    ap.add_argument("--logs", type=Path, default=RESULTS / "logs")
+    ap.add_argument("--out", type=Path, default=RESULTS / "map_speed.json")
+    args = ap.parse_args()
+    try:
+        lengths = [float(v) for v in args.lengths.split(",")]
+    except ValueError:
+        raise SystemExit(f"error: --lengths must be numbers, got {args.lengths!r}") from None
+    if args.repeats < 1:
+        raise SystemExit("error: --repeats must be at least 1")
+    rows = []
+    for length in lengths:
+        log, record_s = ensure_log(length, args.seed, args.logs)
+        row = {"length_m": length, **bench_one(log, args.repeats)}
+        if record_s is not None:
+            row["record_wall_s"] = round(record_s, 1)
+        rows.append(row)
+        print(
+            f"{length:g} m: map {row['wall_s_median']:.2f} s (median of {args.repeats}), "
+            f"peak RSS {row['peak_rss_mb_max']:.0f} MB, {row['n_samples']} samples"
+        )
+    goal_rows = [r for r in rows if r["length_m"] == GOAL["length_m"]]
+    result = {
+        "bench": "map_speed",
+        "date_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "machine": machine(),
+        "what": "`proprioslam map LOG --out DIR --force` in a child process: wall time "
+        "(start-up included) and the child's peak RSS (ru_maxrss)",
+        "goal": GOAL,
+        "goal_met": (
+            None
+            if not goal_rows
+            else goal_rows[0]["wall_s_median"] < GOAL["wall_s"]
+            and goal_rows[0]["peak_rss_mb_max"] < GOAL["peak_rss_mb"]
+        ),
+        "results": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
