@@ -90,32 +90,46 @@ def _check_key(key: object) -> int:
 
 
 def _check_pose(pose: object, what: str) -> np.ndarray:
-    arr = np.asarray(pose, dtype=float)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    # plain-Python checks: these run once per factor and numpy's overhead dominated building
+    try:
+        vals = [float(v) for v in pose]  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise PoseGraphError(f"{what} must be a finite (x, y, theta), got {pose!r}") from None
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise PoseGraphError(f"{what} must be a finite (x, y, theta), got {pose!r}")
-    return arr
+    return np.array(vals)
 
 
 def _check_cov(cov: object, what: str) -> np.ndarray:
     arr = np.asarray(cov, dtype=float)
-    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
+    if arr.shape != (3, 3):
         raise PoseGraphError(f"{what} covariance must be a finite 3x3 matrix")
-    if not np.allclose(arr, arr.T, rtol=1e-6, atol=1e-12):
+    (a, b, c), (d, e, f), (g, h, i) = arr.tolist()
+    if not all(math.isfinite(v) for v in (a, b, c, d, e, f, g, h, i)):
+        raise PoseGraphError(f"{what} covariance must be a finite 3x3 matrix")
+    scale = max(abs(a), abs(e), abs(i))
+    if scale == 0.0:
+        raise PoseGraphError(f"{what} covariance is not positive definite")
+    if max(abs(b - d), abs(c - g), abs(f - h)) > 1e-9 * scale:
         raise PoseGraphError(f"{what} covariance is not symmetric")
-    arr = 0.5 * (arr + arr.T)
-    try:
-        np.linalg.cholesky(arr)
-    except np.linalg.LinAlgError:
-        raise PoseGraphError(f"{what} covariance is not positive definite") from None
-    return arr
+    b = d = 0.5 * (b + d)
+    c = g = 0.5 * (c + g)
+    f = h = 0.5 * (f + h)
+    # Sylvester's criterion on the scaled matrix (so tiny covariances do not underflow)
+    sa, sb, sc, se, sf, si = (v / scale for v in (a, b, c, e, f, i))
+    m2 = sa * se - sb * sb
+    m3 = sa * (se * si - sf * sf) - sb * (sb * si - sf * sc) + sc * (sb * sf - se * sc)
+    if not (sa > 0 and m2 > 0 and m3 > 1e-15):
+        raise PoseGraphError(f"{what} covariance is not positive definite")
+    return np.array([[a, b, c], [d, e, f], [g, h, i]])
 
 
 def _pose2(p: np.ndarray) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
 
-def _array(p: gtsam.Pose2) -> np.ndarray:
-    return np.array([p.x(), p.y(), p.theta()])
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class PoseGraph:
@@ -274,7 +288,9 @@ class PoseGraph:
                 f"GTSAM could not optimise the pose graph: {_one_line(exc)}"
             ) from None
         self._result_values = values
-        self._result = {k: _array(values.atPose2(k)) for k in self._initial}
+        poses = gtsam.utilities.extractPose2(values)  # rows in sorted key order
+        by_key = dict(zip(sorted(self._initial), poses, strict=True))
+        self._result = {k: by_key[k] for k in self._initial}
         self.method = method
         self.iterations = iterations
         return {k: v.copy() for k, v in self._result.items()}
@@ -293,6 +309,9 @@ class PoseGraph:
             params = gtsam.ISAM2Params()
             params.setRelinearizeThreshold(0.0)  # relinearise every variable each update
             params.relinearizeSkip = 1
+            gauss_newton = gtsam.ISAM2GaussNewtonParams()
+            gauss_newton.setWildfireThreshold(0.0)  # propagate every update, however small
+            params.setOptimizationParams(gauss_newton)
             self._isam = gtsam.ISAM2(params)
         new_factors = gtsam.NonlinearFactorGraph()
         for i in range(self._isam_n_factors, self._graph.size()):
@@ -304,20 +323,30 @@ class PoseGraph:
         self._isam.update(new_factors, new_values)
         self._isam_n_factors = self._graph.size()
         self._isam_keys.update(new_keys)
+        # Iterate Gauss-Newton steps (each relinearises everything) and stop like LM does: when
+        # the error changes by less than a relative ``tolerance``, or the poses stop moving
+        # (an overshooting step that raises the error a lot does not stop it).
+        # Keep the best estimate seen: at the floating-point floor steps jitter (~1e-8 of the
+        # path length on long chains) and can raise the error by a hair.
         estimate = self._isam.calculateEstimate()
+        best, best_error = estimate, self._graph.error(estimate)
+        previous = gtsam.utilities.extractPose2(estimate)
         iterations = 1
         while iterations < max_iterations:
             self._isam.update()
             iterations += 1
-            updated = self._isam.calculateEstimate()
-            step = max(
-                float(np.max(np.abs(estimate.atPose2(k).localCoordinates(updated.atPose2(k)))))
-                for k in self._initial
-            )
-            estimate = updated
-            if step < tolerance:
+            estimate = self._isam.calculateEstimate()
+            error = self._graph.error(estimate)
+            current = gtsam.utilities.extractPose2(estimate)
+            change = np.abs(current - previous)
+            change[:, 2] = np.abs(_wrap(current[:, 2] - previous[:, 2]))
+            previous = current
+            settled = abs(best_error - error) <= tolerance * max(best_error, tolerance)
+            if error < best_error:
+                best, best_error = estimate, error
+            if settled or float(change.max()) < tolerance:
                 break
-        return estimate, iterations
+        return best, iterations
 
     def _require_result(self, what: str) -> gtsam.Values:
         if self._result_values is None:
@@ -341,7 +370,14 @@ class PoseGraph:
             m = gtsam.Marginals(self._graph, values)
             out = {k: np.array(m.marginalCovariance(k)) for k in self._initial}
         except RuntimeError as exc:
-            raise PoseGraphError(f"GTSAM could not compute marginals: {_one_line(exc)}") from None
+            # Cholesky gives up on badly conditioned graphs (a very tight prior at one end of
+            # a long, drifting chain); a QR-factorised Bayes tree at the same point copes.
+            try:
+                out = self._marginals_qr(values)
+            except RuntimeError:
+                raise PoseGraphError(
+                    f"GTSAM could not compute marginals: {_one_line(exc)}"
+                ) from None
         if frame == "world":
             for k, cov in out.items():
                 th = float(self._result[k][2])
@@ -349,6 +385,13 @@ class PoseGraph:
                 rot[:2, :2] = [[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]]
                 out[k] = rot @ cov @ rot.T
         return out
+
+    def _marginals_qr(self, values: gtsam.Values) -> dict[int, np.ndarray]:
+        params = gtsam.ISAM2Params()
+        params.setFactorization("QR")
+        isam = gtsam.ISAM2(params)
+        isam.update(self._graph, values)
+        return {k: np.array(isam.marginalCovariance(k)) for k in self._initial}
 
     def residuals(self) -> list[FactorResidual]:
         """Per-factor disagreement at the solution, in the order the factors were added."""

@@ -348,3 +348,21 @@ def test_outputs_are_plain_numpy() -> None:
         assert -math.pi <= est[k][2] <= math.pi
     assert graph.keys() == list(range(6))
     assert set(ROBUST_KERNELS) >= {"huber", "cauchy", "tukey"}
+
+
+def test_marginals_fall_back_to_qr_when_cholesky_gives_up(monkeypatch) -> None:
+    # Cholesky fails on very long drifting chains (5000 nodes in bench/pose_graph.py); force
+    # that failure here and check the QR Bayes tree gives the same covariances
+    import proprioslam.pose_graph as pg
+
+    _, _, graph, _ = chain(30, seed=4)
+    graph.optimise()
+    cholesky = graph.marginals()
+
+    def indeterminate(*args, **kwargs):
+        raise RuntimeError("\nIndeterminate linear system detected while working near variable")
+
+    monkeypatch.setattr(pg.gtsam, "Marginals", indeterminate)
+    qr = graph.marginals()
+    for k in range(30):
+        np.testing.assert_allclose(qr[k], cholesky[k], rtol=1e-6, atol=1e-14)
