@@ -70,6 +70,7 @@ class RunOutputs:
     trajectory_optimised: np.ndarray | None = None
     free_space_raw: Any = None  # shapely geometry or None
     free_space_optimised: Any = None
+    contacts_optimised: np.ndarray | None = None  # (C, 2)
     ground_truth: GroundTruthTrack | None = None
     notes: list[str] = field(default_factory=list)  # why something is not drawn
 
@@ -105,19 +106,28 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return a[:, 0], np.column_stack([a[:, 1], a[:, 2], theta])
 
 
-def _layer_name(props: dict[str, Any]) -> str:
-    for key in ("layer", "kind", "name", "type"):
-        value = props.get(key)
-        if isinstance(value, str):
-            return value.lower()
-    return ""
+def _estimate_of(props: dict[str, Any]) -> str:
+    """Which estimate a feature belongs to: its `estimate` property (export.py), else its name."""
+    estimate = props.get("estimate")
+    if isinstance(estimate, str):
+        return "raw" if estimate.lower() == "raw" else "optimised"
+    name = str(props.get("layer", "")).lower()
+    return "raw" if "raw" in name else "optimised"
 
 
-def read_free_space(path: str | Path) -> tuple[Any, Any]:
-    """Free-space polygons (raw, optimised) from map.geojson; None for a layer not present.
+@dataclass
+class MapFeatures:
+    """The parts of map.geojson that `compare` draws, per estimate ("raw", "optimised")."""
 
-    A polygon feature is free space when its layer name says so ("free"); it belongs to the
-    raw map when the name says "raw", otherwise to the optimised map (the map of record).
+    free_space: dict[str, Any] = field(default_factory=dict)  # shapely geometry
+    contacts: dict[str, np.ndarray] = field(default_factory=dict)  # (C, 2)
+
+
+def read_map(path: str | Path) -> MapFeatures:
+    """Free-space polygons and contact points of map.geojson, by estimate.
+
+    Features carry `layer` ("free_space", "contacts", ...) and `estimate` ("raw" or
+    "optimised") properties, as `proprioslam.export` writes them; other layers are ignored.
     """
     from shapely.geometry import shape
     from shapely.ops import unary_union
@@ -129,20 +139,32 @@ def read_free_space(path: str | Path) -> tuple[Any, Any]:
         raise CompareError(f"cannot read {path}: {exc}") from None
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
         raise CompareError(f"{path}: not a GeoJSON FeatureCollection")
-    raw, opt = [], []
-    for feat in data.get("features", []):
-        geom = (feat or {}).get("geometry") or {}
-        if geom.get("type") not in ("Polygon", "MultiPolygon"):
+    polys: dict[str, list[Any]] = {}
+    points: dict[str, list[np.ndarray]] = {}
+    for feat in data.get("features") or []:
+        if not isinstance(feat, dict):
             continue
-        name = _layer_name((feat or {}).get("properties") or {})
-        if name and "free" not in name:
-            continue
+        geom = feat.get("geometry") or {}
+        props = feat.get("properties") or {}
+        layer = str(props.get("layer", "")).lower()
+        estimate = _estimate_of(props)
         try:
-            g = shape(geom)
+            if "free" in layer and geom.get("type") in ("Polygon", "MultiPolygon"):
+                polys.setdefault(estimate, []).append(shape(geom))
+            elif layer.startswith("contact") and geom.get("type") in ("Point", "MultiPoint"):
+                xy = np.asarray(
+                    shape(geom).coords
+                    if geom["type"] == "Point"
+                    else [p.coords[0] for p in shape(geom).geoms],
+                    dtype=float,
+                )
+                points.setdefault(estimate, []).append(xy.reshape(-1, 2))
         except Exception as exc:  # shapely raises several types for malformed coordinates
-            raise CompareError(f"{path}: bad polygon: {exc}") from None
-        (raw if "raw" in name else opt).append(g)
-    return (unary_union(raw) if raw else None, unary_union(opt) if opt else None)
+            raise CompareError(f"{path}: bad {layer or 'feature'} geometry: {exc}") from None
+    return MapFeatures(
+        free_space={k: unary_union(v) for k, v in polys.items()},
+        contacts={k: np.concatenate(v) for k, v in points.items()},
+    )
 
 
 def ground_truth_track(gt: Any, t0: float | None = None) -> GroundTruthTrack | None:
@@ -198,7 +220,10 @@ def load_run(
             run.notes.append(f"no {tum.name}")
     geo = folder / "map.geojson"
     if geo.is_file():
-        run.free_space_raw, run.free_space_optimised = read_free_space(geo)
+        features = read_map(geo)
+        run.free_space_raw = features.free_space.get("raw")
+        run.free_space_optimised = features.free_space.get("optimised")
+        run.contacts_optimised = features.contacts.get("optimised")
     else:
         run.notes.append("no map.geojson")
     log_path = report.get("log_path")

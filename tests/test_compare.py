@@ -11,11 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shapely.geometry import Polygon
 from typer.testing import CliRunner
 
 from proprioslam import compare
 from proprioslam.cli import app
 from proprioslam.compare import CompareError
+from proprioslam.export import MapLayers, write_geojson, write_tum
 from proprioslam.robot import compose
 
 FULL_REPORT = {
@@ -36,20 +38,12 @@ FULL_REPORT = {
 }
 
 
-def write_tum(path: Path, t: np.ndarray, poses: np.ndarray) -> None:
-    lines = [
-        f"{ti:.6f} {x:.9f} {y:.9f} 0 0 0 {math.sin(th / 2):.12f} {math.cos(th / 2):.12f}"
-        for ti, (x, y, th) in zip(t, poses, strict=True)
-    ]
-    path.write_text("\n".join(lines) + "\n")
-
-
-def square(x0: float, x1: float, y0: float = -0.2, y1: float = 0.2) -> list:
-    return [[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]]
+def square(x0: float, x1: float, y0: float = -0.2, y1: float = 0.2) -> Polygon:
+    return Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
 
 
 def make_folder(root: Path, name: str, report: dict, *, drift: float = 0.1) -> Path:
-    """A map output folder: straight 2 m trajectory, the raw one drifting sideways."""
+    """A map output folder written with the real writers: a straight 2 m run, raw drifting."""
     d = root / name
     d.mkdir(parents=True)
     t = np.linspace(0.0, 9.9, 100)
@@ -58,24 +52,17 @@ def make_folder(root: Path, name: str, report: dict, *, drift: float = 0.1) -> P
     raw = np.column_stack([x, drift * x, np.full_like(x, math.atan(drift))])
     write_tum(d / "trajectory_raw.tum", t, raw)
     write_tum(d / "trajectory_optimised.tum", t, opt)
-    features = [
-        {
-            "type": "Feature",
-            "geometry": {"type": "Polygon", "coordinates": square(0, 2, 0.0, 0.4)},
-            "properties": {"layer": "free_space_raw"},
-        },
-        {
-            "type": "Feature",
-            "geometry": {"type": "Polygon", "coordinates": square(0, 2)},
-            "properties": {"layer": "free_space_optimised"},
-        },
-        {
-            "type": "Feature",
-            "geometry": {"type": "Point", "coordinates": [1.0, 0.2]},
-            "properties": {"layer": "contacts_optimised"},
-        },
+    layers = [
+        MapLayers("raw", free_space=square(0, 2, 0.0, 0.4), trajectory=raw),
+        MapLayers(
+            "optimised",
+            free_space=square(0, 2),
+            contacts=np.array([[1.0, 0.2], [1.5, -0.2]]),
+            trajectory=opt,
+            contours={"peaks": [np.array([[0.0, 0.2], [2.0, 0.2]])]},
+        ),
     ]
-    (d / "map.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    write_geojson(d / "map.geojson", layers)
     (d / "report.json").write_text(json.dumps(report))
     return d
 
@@ -99,13 +86,16 @@ def test_read_tum_rejects_bad_files(tmp_path: Path, text: str, message: str) -> 
         compare.read_tum(tmp_path / "bad.tum")
 
 
-def test_free_space_layers_are_told_apart(tmp_path: Path) -> None:
+def test_map_layers_are_told_apart_by_estimate(tmp_path: Path) -> None:
     d = make_folder(tmp_path, "a", FULL_REPORT)
-    raw, opt = compare.read_free_space(d / "map.geojson")
+    features = compare.read_map(d / "map.geojson")
+    raw, opt = features.free_space["raw"], features.free_space["optimised"]
     assert raw.area == pytest.approx(0.8)
     assert opt.area == pytest.approx(0.8)
     assert raw.bounds == pytest.approx((0.0, 0.0, 2.0, 0.4))
     assert opt.bounds == pytest.approx((0.0, -0.2, 2.0, 0.2))
+    np.testing.assert_allclose(features.contacts["optimised"], [[1.0, 0.2], [1.5, -0.2]])
+    assert "raw" not in features.contacts
 
 
 def test_load_run_reads_everything(tmp_path: Path) -> None:

@@ -1,0 +1,51 @@
+"""A real tiny sweep (physics + mapping): 2 friction values x 2 tubes x 3 m, then a resume."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from proprioslam.cli import app
+
+
+@pytest.mark.slow
+def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
+    pytest.importorskip("sim.recorder", reason="sim.recorder (the run recorder) not there yet")
+    out = tmp_path / "sweep"
+    args = ["sweep", "--param", "wall-friction", "--values", "0.3,0.9", "--tubes", "2"]
+    args += ["--length", "3", "--jobs", "2", "--out", str(out)]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    with open(out / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(float(r["value"]), int(r["seed"])) for r in rows] == [
+        (0.3, 0),
+        (0.3, 1),
+        (0.9, 0),
+        (0.9, 1),
+    ]
+    assert all(r["status"] == "ok" for r in rows), [r["status"] for r in rows]
+    for r in rows:
+        for key in ("termination_error_raw_m", "termination_error_optimised_m"):
+            assert math.isfinite(float(r[key])) and float(r[key]) >= 0.0
+        assert int(r["n_samples"]) > 0 and float(r["wall_time_s"]) > 0
+    for r in rows:
+        run_dir = out / "runs" / f"wall-friction_{float(r['value']):g}_L3_seed{r['seed']}"
+        assert (run_dir / "run.mcap").is_file() and (run_dir / "map" / "report.json").is_file()
+    assert (out / "fig10_wall-friction.png").stat().st_size > 10_000
+    # Different tubes must give different runs (the seed reaches the tube generator).
+    assert rows[0]["n_samples"] != rows[1]["n_samples"] or (
+        rows[0]["termination_error_raw_m"] != rows[1]["termination_error_raw_m"]
+    )
+    # Resume: nothing is simulated again, the table is unchanged.
+    start = time.perf_counter()
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert time.perf_counter() - start < 20.0
+    with open(out / "results.csv", newline="") as fh:
+        assert list(csv.DictReader(fh)) == rows
