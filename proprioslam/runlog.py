@@ -280,16 +280,27 @@ class _FixedLayout:
                 stride = sub[1] - sub[0] if len(sub) > 1 else 1
                 self._runs.append((spec, offset, len(sub), stride, np.array(idx, dtype=np.intp)))
 
-    def format(self, values: Sequence[float]) -> bytes | None:
-        """The message for ``values``, or None when a value does not fit its fixed width."""
-        text = self.fmt % tuple(values)
-        if len(text) != self.length:
-            return None
-        data = text.encode()
-        row = np.frombuffer(data, dtype=np.uint8)[self._sign_cols]
-        if np.any((row != 32) & (row != 45)):  # a strict number grew a second digit
-            return None
-        return data
+    def format_many(self, values: np.ndarray) -> list[bytes | None]:
+        """Messages for rows of ``values`` (B, n_numbers); None where a value does not fit.
+
+        Vectorised over the batch: the writer formats a chunk's worth of samples at once.
+        Every value is rounded to its decimals (``rint(v * 10**d)``), and the reader returns
+        exactly that decimal.
+        """
+        values = np.asarray(values, dtype=float)
+        b = values.shape[0]
+        out = np.empty((b, self.length), dtype=np.uint8)
+        out[:] = self._template
+        fits = np.ones(b, dtype=bool)
+        for (width, decimals), start, count, stride, idx in self._runs:
+            view = np.lib.stride_tricks.as_strided(
+                out[:, start:], shape=(b, count, width), strides=(out.strides[0], stride, 1)
+            )
+            strict = bool(decimals) and width - decimals - 1 == 2
+            ok, chars = _format_numbers(values[:, idx], width, decimals, strict)
+            view[...] = chars
+            fits &= ok.all(axis=1)
+        return [out[i].tobytes() if fits[i] else None for i in range(b)]
 
     def parse(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Parse ``rows`` (M, length) uint8; returns (ok (M,), values (M, n_numbers))."""
@@ -316,6 +327,43 @@ class _FixedLayout:
                 ok &= number_ok.all(axis=1)
                 values[:, out] = value
         return ok, values
+
+
+def _format_numbers(
+    v: np.ndarray, width: int, decimals: int, strict: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Right-justified ``%W.Df`` text of ``v`` (B, k) as bytes (B, k, width), and what fits."""
+    scale = 10.0**decimals
+    finite = np.isfinite(v)
+    s = np.rint(np.where(finite, v, 0.0) * scale)  # exact integers in float64 (< 2**53)
+    negative = s < 0
+    a = np.abs(s)
+    whole = np.floor(a / scale)
+    frac = a - whole * scale
+    n_int = width - decimals - 1 if decimals else width
+    n_dig = np.ones(v.shape, dtype=np.int64)
+    for p in range(1, n_int + 1):
+        n_dig += whole >= 10.0**p
+    fits = finite & (n_dig + negative <= n_int) & (a < 2.0**53)
+    if strict:
+        fits &= n_dig == 1
+    chars = np.full(v.shape + (width,), 32, dtype=np.uint8)
+    rest = whole.copy()
+    for p in range(n_int):  # right to left
+        col = n_int - 1 - p
+        digit = rest - np.floor(rest / 10.0) * 10.0
+        rest = np.floor(rest / 10.0)
+        chars[..., col] = np.where(
+            p < n_dig, 48 + digit.astype(np.uint8), np.where(negative & (p == n_dig), 45, 32)
+        )
+    if decimals:
+        chars[..., n_int] = 46
+        rest = frac.copy()
+        for p in range(decimals):
+            digit = rest - np.floor(rest / 10.0) * 10.0
+            rest = np.floor(rest / 10.0)
+            chars[..., width - 1 - p] = 48 + digit.astype(np.uint8)
+    return fits, chars
 
 
 def _strict_values(block: np.ndarray, decimals: int) -> np.ndarray:
@@ -531,6 +579,8 @@ class RunWriter:
         self._last_ns: int | None = None
         self._next_gt_ns: int | None = None
         self._pending_gt: tuple[int, np.ndarray] | None = None
+        self._js_buf: list[tuple[int, np.ndarray]] = []
+        self._gt_buf: list[tuple[int, np.ndarray]] = []
         self._chunk_start_ns: int | None = None
         self.n_samples = 0
         self.n_ground_truth = 0
@@ -589,88 +639,119 @@ class RunWriter:
         mask: np.ndarray,
         segment_poses: np.ndarray | None = None,
     ) -> None:
-        """One control-rate sample; ``segment_poses`` (n, 3) world poses are ground truth."""
+        """One control-rate sample; ``segment_poses`` (n, 3) world poses are ground truth.
+
+        Samples are buffered and formatted a chunk at a time (fast); the chunk is written and
+        flushed to the OS every ``chunk_seconds`` of sample time.
+        """
         ns = int(round(float(t) * _NS))
         if not math.isfinite(t) or ns < 0:
             raise ValueError(f"sample time must be finite and >= 0, got {t}")
         if self._last_ns is not None and ns <= self._last_ns:
             raise ValueError(f"sample times must increase: {t} after {self._last_ns / _NS}")
-        rows = []
-        for name, arr in (("measured", measured), ("commanded", commanded), ("mask", mask)):
-            a = np.asarray(arr, dtype=float).reshape(-1)
-            if a.shape[0] != self._n_joints:
-                raise ValueError(f"{name} has {a.shape[0]} entries, robot has {self._n_joints}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"{name} has non-finite values at t={t}")
-            rows.append(a)
-        if np.any(rows[2] < 0) or np.any(rows[2] > 1):
+        try:
+            row = np.array([measured, commanded, mask], dtype=float)
+        except ValueError:
+            row = None
+        if row is None or row.shape != (3, self._n_joints):
+            raise ValueError(
+                f"measured, commanded and mask must each have {self._n_joints} entries at t={t}"
+            )
+        if not np.isfinite(row).all():
+            raise ValueError(f"non-finite joint values at t={t}")
+        if row[2].min() < 0 or row[2].max() > 1:
             raise ValueError(f"mask values must lie in [0, 1] at t={t}")
-        sec, nsec = _split_ns(ns)
-        values = [sec, nsec, *np.concatenate(rows).tolist()]
-        data = self._js_layout.format(values)
-        if data is None:  # a value too large for the fixed width: plain JSON
-            d = ANGLE_DECIMALS
-            data = json.dumps(
-                {
-                    "timestamp": {"sec": sec, "nsec": nsec},
-                    "measured": np.round(rows[0], d).tolist(),
-                    "commanded": np.round(rows[1], d).tolist(),
-                    "mask": np.round(rows[2], d).tolist(),
-                },
-                separators=(",", ":"),
-            ).encode()
         if self._chunk_start_ns is None:
             self._chunk_start_ns = ns
         elif ns - self._chunk_start_ns >= self._chunk_ns:
-            self._mcap.flush()  # close the chunk: a killed recorder keeps it
+            self.flush()  # close the chunk: a killed recorder keeps it
             self._chunk_start_ns = ns
-        self._add(TOPIC_JOINT_STATES, ns, data)
+        self._js_buf.append((ns, row.reshape(-1)))
         self._last_ns = ns
         self.n_samples += 1
         if segment_poses is not None:
             poses = np.asarray(segment_poses, dtype=float)
-            if poses.shape != (self.robot.n_segments, 3) or not np.all(np.isfinite(poses)):
+            if poses.shape != (self.robot.n_segments, 3) or not np.isfinite(poses).all():
                 raise ValueError(f"segment_poses must be finite ({self.robot.n_segments}, 3)")
             if self._next_gt_ns is None or ns >= self._next_gt_ns:
-                self._write_poses(ns, poses)
+                self._gt_buf.append((ns, poses.copy()))
                 start = ns if self._next_gt_ns is None else self._next_gt_ns
-                self._next_gt_ns = start + self._gt_period_ns * max(
-                    1, (ns - start) // self._gt_period_ns + 1
+                self._next_gt_ns = start + self._gt_period_ns * (
+                    (ns - start) // self._gt_period_ns + 1
                 )
                 self._pending_gt = None
             else:
                 self._pending_gt = (ns, poses.copy())
 
-    def _write_poses(self, ns: int, poses: np.ndarray) -> None:
-        sec, nsec = _split_ns(ns)
-        half = 0.5 * poses[:, 2]
-        values = np.stack([poses[:, 0], poses[:, 1], np.sin(half), np.cos(half)], axis=1)
-        data = self._gt_layout.format([sec, nsec, *values.reshape(-1).tolist()])
-        if data is None:
-            data = json.dumps(
-                {
-                    "timestamp": {"sec": sec, "nsec": nsec},
-                    "frame_id": WORLD_FRAME,
-                    "poses": [
-                        {
-                            "position": {
-                                "x": round(x, POSITION_DECIMALS),
-                                "y": round(y, 5),
-                                "z": 0,
-                            },
-                            "orientation": {"x": 0, "y": 0, "z": round(qz, 6), "w": round(qw, 6)},
-                        }
-                        for x, y, qz, qw in values.tolist()
-                    ],
-                },
-                separators=(",", ":"),
-            ).encode()
-        self._add(TOPIC_GT_SEGMENTS, ns, data)
-        self.n_ground_truth += 1
+    def _joint_state_messages(self) -> list[bytes]:
+        ns = np.array([n for n, _ in self._js_buf], dtype=np.int64)
+        vals = np.stack([v for _, v in self._js_buf])
+        table = np.column_stack([ns // _NS, ns % _NS, vals])
+        out = self._js_layout.format_many(table)
+        nj, d = self._n_joints, ANGLE_DECIMALS
+        for i in np.flatnonzero([m is None for m in out]):  # a value too wide: plain JSON
+            sec, nsec = _split_ns(int(ns[i]))
+            r = np.round(vals[i].reshape(3, nj), d).tolist()
+            msg = {"timestamp": {"sec": sec, "nsec": nsec}, "measured": r[0]}
+            msg.update(commanded=r[1], mask=r[2])
+            out[i] = json.dumps(msg, separators=(",", ":")).encode()
+        return out
+
+    def _poses_messages(self) -> list[bytes]:
+        ns = np.array([n for n, _ in self._gt_buf], dtype=np.int64)
+        poses = np.stack([p for _, p in self._gt_buf])  # (B, n, 3)
+        half = 0.5 * poses[..., 2]
+        quad = np.stack([poses[..., 0], poses[..., 1], np.sin(half), np.cos(half)], axis=-1)
+        table = np.column_stack([ns // _NS, ns % _NS, quad.reshape(len(ns), -1)])
+        out = self._gt_layout.format_many(table)
+        for i in np.flatnonzero([m is None for m in out]):
+            sec, nsec = _split_ns(int(ns[i]))
+            msg = {
+                "timestamp": {"sec": sec, "nsec": nsec},
+                "frame_id": WORLD_FRAME,
+                "poses": [
+                    {
+                        "position": {
+                            "x": round(x, POSITION_DECIMALS),
+                            "y": round(y, POSITION_DECIMALS),
+                            "z": 0,
+                        },
+                        "orientation": {
+                            "x": 0,
+                            "y": 0,
+                            "z": round(qz, ANGLE_DECIMALS),
+                            "w": round(qw, ANGLE_DECIMALS),
+                        },
+                    }
+                    for x, y, qz, qw in quad[i].tolist()
+                ],
+            }
+            out[i] = json.dumps(msg, separators=(",", ":")).encode()
+        return out
+
+    def _write_buffers(self) -> None:
+        """Format the buffered samples and add them to the MCAP writer in time order."""
+        js = self._joint_state_messages() if self._js_buf else []
+        gt = self._poses_messages() if self._gt_buf else []
+        g = 0
+        for (ns, _), data in zip(self._js_buf, js, strict=True):
+            while g < len(gt) and self._gt_buf[g][0] < ns:
+                self._add(TOPIC_GT_SEGMENTS, self._gt_buf[g][0], gt[g])
+                g += 1
+            self._add(TOPIC_JOINT_STATES, ns, data)
+            while g < len(gt) and self._gt_buf[g][0] == ns:
+                self._add(TOPIC_GT_SEGMENTS, ns, gt[g])
+                g += 1
+        for k in range(g, len(gt)):
+            self._add(TOPIC_GT_SEGMENTS, self._gt_buf[k][0], gt[k])
+        self.n_ground_truth += len(gt)
+        self._js_buf.clear()
+        self._gt_buf.clear()
 
     # -------------------------------------------------------------- closing
     def flush(self) -> None:
-        """Close the current chunk and push it to the OS (survives a SIGKILL)."""
+        """Write the buffered samples as a chunk and push it to the OS (survives SIGKILL)."""
+        self._write_buffers()
         self._mcap.flush()
 
     def close(self, outcome: dict | None = None) -> Path:
@@ -678,8 +759,9 @@ class RunWriter:
         if self._closed:
             return self.path
         if self._pending_gt is not None:
-            self._write_poses(*self._pending_gt)
+            self._gt_buf.append(self._pending_gt)  # ground truth always has the last sample
             self._pending_gt = None
+        self._write_buffers()
         if outcome is not None:
             self._mcap.add_metadata("outcome", _encode_metadata(outcome))
         self._mcap.finish()
@@ -689,10 +771,10 @@ class RunWriter:
         return self.path
 
     def abandon(self) -> Path:
-        """Flush what was written and leave ``NAME.partial`` without a footer (truncated)."""
+        """Write what was buffered and leave ``NAME.partial`` without a footer (truncated)."""
         if not self._closed:
             try:
-                self._mcap.flush()
+                self.flush()
             finally:
                 self._file.close()
                 self._closed = True
