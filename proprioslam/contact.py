@@ -71,7 +71,11 @@ class Contacts:
 
 
 def _apex(measured: np.ndarray, candidate: np.ndarray) -> np.ndarray:
-    """Keep, in each run of consecutive same-sign measured bends, only its most bent joint."""
+    """Keep, in each run of consecutive same-sign measured bends, only its most bent joint.
+
+    The wall touches the apex of a flattened bend; the other joints of that bend are also
+    short of their command (the whole wave is squeezed) but sit a few cm off the wall.
+    """
     sign = np.sign(measured)
     keep = np.zeros_like(candidate)
     for row in range(measured.shape[0]):
@@ -84,7 +88,10 @@ def _apex(measured: np.ndarray, candidate: np.ndarray) -> np.ndarray:
                 end += 1
             if s[start] != 0:
                 j = start + int(np.argmax(np.abs(measured[row, start:end])))
-                keep[row, j] = candidate[row, j]
+                # an end joint has no neighbour on one side: whether it is the apex of a bend
+                # that continues past the body's end cannot be told, so it is not used
+                if 0 < j < n - 1:
+                    keep[row, j] = candidate[row, j]
             start = end
     return keep
 

@@ -92,9 +92,12 @@ def tube_polygon(left: np.ndarray, right: np.ndarray) -> Polygon:
     return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
 
 
-def _wall_range(wall: LineString, pts: np.ndarray) -> tuple[float, float]:
-    d = shapely.line_locate_point(wall, shapely.points(pts))
-    return float(d.min()), float(d.max())
+def _wall_range(wall: LineString, pts: np.ndarray, step: float = 0.005) -> tuple[float, float]:
+    """Arc-length range on ``wall`` of the points' projections (to within ``step``)."""
+    d = np.linspace(0.0, wall.length, max(2, int(math.ceil(wall.length / step)) + 1))
+    samples = shapely.get_coordinates(shapely.line_interpolate_point(wall, d))
+    _, idx = cKDTree(samples).query(pts)
+    return float(d[idx.min()]), float(d[idx.max()])
 
 
 def traversed_tube(

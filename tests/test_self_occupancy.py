@@ -1,0 +1,122 @@
+"""Self-occupancy: footprints stored per node, re-placed by transforms, union = free space."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from map_synthetic import ROBOT, make_run
+
+from proprioslam.evaluation.map_metrics import map_metrics
+from proprioslam.robot import compose, footprint_corners
+from proprioslam.self_occupancy import (
+    SelfOccupancyConfig,
+    collect_self_occupancy,
+    fill_small_holes,
+    free_space,
+    nearest_node,
+    observation_samples,
+    place_self_occupancy,
+)
+
+
+@pytest.fixture(scope="module")
+def run():
+    return make_run(n_obs=160, advance=3.0, wave_travel=6.0)
+
+
+def _nodes(n: int, step: int = 10) -> np.ndarray:
+    return np.arange(0, n, step)
+
+
+def test_observation_samples_are_periodic():
+    t = np.arange(0.0, 10.0, 0.02)
+    idx = observation_samples(t, 0.5)
+    assert idx[0] == 0
+    assert np.allclose(np.diff(t[idx]), 0.5)
+    assert observation_samples(np.zeros(0), 0.5).size == 0
+
+
+def test_nearest_node_in_time():
+    t = np.arange(10.0)
+    nodes = np.array([0, 4, 9])
+    got = nearest_node(t, nodes, np.arange(10))
+    assert got.tolist() == [0, 0, 0, 1, 1, 1, 1, 2, 2, 2]  # ties (t=2) go to the earlier
+
+
+def test_exact_poses_give_the_true_footprints(run):
+    nodes = _nodes(run.t.size)
+    occ = collect_self_occupancy(
+        run.t, run.measured, run.poses, nodes, ROBOT, SelfOccupancyConfig(interval_s=0.1)
+    )
+    assert len(occ) == run.t.size  # dt = 0.1 s: every sample is an observation
+    world = place_self_occupancy(occ, run.poses[nodes])
+    truth = footprint_corners(run.segment_poses, ROBOT.segment_length, ROBOT.segment_width)
+    assert np.abs(world - truth).max() < 1e-7  # synthetic chords are exact to ~1e-9 m
+    # each observation is stored in its nearest node's frame, not the world
+    assert np.abs(occ.corners - truth).max() > 0.1
+
+
+def test_replacing_with_a_shifted_trajectory_moves_every_polygon_by_that_transform(run):
+    nodes = _nodes(run.t.size)
+    occ = collect_self_occupancy(run.t, run.measured, run.poses, nodes, ROBOT)
+    base = place_self_occupancy(occ, run.poses[nodes])
+    shift = np.array([1.7, -0.4, 0.6])
+    moved = place_self_occupancy(occ, compose(shift, run.poses[nodes]))
+    c, s = np.cos(shift[2]), np.sin(shift[2])
+    expected = base @ np.array([[c, s], [-s, c]]) + shift[:2]
+    assert np.abs(moved - expected).max() < 1e-9
+    # a correction of one node moves only the footprints stored with that node
+    k = 5
+    nudged = run.poses[nodes].copy()
+    nudged[k, 1] += 0.3
+    out = place_self_occupancy(occ, nudged)
+    changed = np.abs(out - base).max(axis=(1, 2, 3)) > 1e-9
+    assert np.array_equal(changed, occ.node == k)
+    assert np.allclose(out[occ.node == k, ..., 1] - base[occ.node == k, ..., 1], 0.3)
+
+
+def test_free_space_matches_the_swept_body_and_fills_the_tube(run):
+    nodes = _nodes(run.t.size)
+    occ = collect_self_occupancy(
+        run.t, run.measured, run.poses, nodes, ROBOT, SelfOccupancyConfig(interval_s=0.1)
+    )
+    free = free_space(place_self_occupancy(occ, run.poses[nodes]))
+    truth = footprint_corners(run.segment_poses, ROBOT.segment_length, ROBOT.segment_width)
+    swept = shapely.union_all(shapely.polygons(truth.reshape(-1, 4, 2)))
+    # the map is the swept body, up to simplification and sub-cell hole filling
+    assert free.symmetric_difference(swept).area < 0.005 * swept.area
+    m = map_metrics(free, np.zeros((0, 2)), run.left, run.right, truth)
+    # the chain of straight segments only reaches the walls at joints, so a few cm of
+    # scallops along each wall stay unmapped: IoU just above 0.9 is the right answer here
+    assert m.free_space_iou > 0.9
+    assert m.area_outside_tube_m2 < 1e-3
+    assert m.coverage > 0.9
+
+
+def test_dedup_skips_still_segments_without_changing_the_map():
+    # a body that does not move at all: every later footprint is a duplicate
+    q = np.tile(np.radians(30) * np.sin(np.arange(ROBOT.n_joints) * np.pi / 4), (50, 1))
+    corners = np.broadcast_to(ROBOT.segment_corners(q[0]), (50, ROBOT.n_segments, 4, 2))
+    a = free_space(corners, SelfOccupancyConfig(dedup_m=0.002, simplify_m=0.0))
+    b = free_space(corners[:1], SelfOccupancyConfig(dedup_m=0.0, simplify_m=0.0))
+    assert a.symmetric_difference(b).area < 1e-12
+
+
+def test_fill_small_holes_keeps_large_ones():
+    outer = shapely.box(0, 0, 10, 10)
+    small, big = shapely.box(1, 1, 1.01, 1.01), shapely.box(5, 5, 6, 6)
+    poly = outer.difference(small).difference(big)
+    out = fill_small_holes(poly, 0.0025)
+    assert len(out.interiors) == 1
+    assert out.area == pytest.approx(99.0)
+
+
+def test_bad_inputs_fail_clearly(run):
+    with pytest.raises(ValueError, match="no graph nodes"):
+        collect_self_occupancy(run.t, run.measured, run.poses, np.zeros(0, int), ROBOT)
+    with pytest.raises(ValueError, match="measured"):
+        collect_self_occupancy(run.t, run.measured[:, :5], run.poses, [0], ROBOT)
+    occ = collect_self_occupancy(run.t, run.measured, run.poses, _nodes(run.t.size), ROBOT)
+    with pytest.raises(ValueError, match="node poses"):
+        place_self_occupancy(occ, run.poses[:2])
