@@ -142,9 +142,12 @@ def read_ground_truth(
         except ValueError:
             raise LogError(f"{path}: malformed metadata 'tube': {key!r} is not JSON") from None
     walls: list[np.ndarray] = []
-    if isinstance(tube.get("walls"), list) and tube["walls"]:
+    stored = tube.get("walls")
+    if isinstance(stored, dict):  # {"left": [...], "right": [...]}
+        stored = list(stored.values())
+    if isinstance(stored, list) and stored:
         try:
-            walls = [np.asarray(w, dtype=float).reshape(-1, 2) for w in tube["walls"]]
+            walls = [np.asarray(w, dtype=float).reshape(-1, 2) for w in stored]
         except (ValueError, TypeError):
             raise LogError(f"{path}: malformed metadata 'tube': walls are not polylines") from None
     elif TOPIC_GT_WALLS in contents.topics:
