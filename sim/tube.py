@@ -1,0 +1,266 @@
+"""Seeded random tube generator (paper section II): centreline, exact walls, local width.
+
+A tube is a straight "entrance canal" (where the snake is introduced in a controlled way,
+constant width, smooth walls) followed by ``length`` metres of random tube: bends of random
+heading change, smooth width variation and wall roughness (bumps of a controlled amplitude and
+wavelength, independent on each wall). Arc length ``s`` runs along the centreline from the
+canal's start (``s = 0``) to the tube end (``s = canal + length``).
+
+Each wall is an offset of the centreline along its normal: ``left = c + n * o_left(s)``,
+``right = c - n * o_right(s)``. The paper's width (from a wall point P to the closest point Q
+on the opposing wall) is at most ``o_left + o_right``, and slightly less where the walls are
+sloped; the generator keeps ``o_left + o_right`` inside the requested range with a margin that
+covers that slope, and :func:`paper_width` measures the real thing on the polylines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["Tube", "TubeConfig", "generate_tube", "paper_width", "distance_to_polyline"]
+
+_DS = 0.02  # centreline sample spacing (m); walls are linear between samples (error < 0.1 mm)
+
+
+@dataclass(frozen=True)
+class TubeConfig:
+    """Everything that defines one tube; ``seed`` makes it reproducible."""
+
+    seed: int = 0
+    length: float = 20.0  # random part of the tube, after the entrance canal (m)
+    entrance_canal_length: float = 7.0  # straight canal holding the laid-out snake (m)
+    turn_max_deg: float = 60.0  # amount of turning: largest heading change of one bend
+    bend_length: float = 3.0  # sharpness: a bend's turn is spread over this length (m)
+    min_radius: float = 1.5  # hard limit on sharpness: no centreline radius below this (m)
+    straight_max: float = 1.5  # longest straight between two bends (m)
+    width_min: float = 0.40  # paper's width lower bound (m), known a priori to the robot
+    width_max: float = 0.45  # paper's width upper bound (m)
+    width_wavelength: float = 3.0  # slow width variation between the bounds (m)
+    roughness_amplitude: float = 0.005  # wall bumps, each wall independently (m); 0 = smooth
+    roughness_wavelength: float = 0.6  # typical bump wavelength (m)
+    wall_friction: float = 0.9  # wall/snake static friction coefficient (authors' default)
+    floor_friction: float = 0.001  # floor/snake friction, applied explicitly as a force
+
+    def __post_init__(self) -> None:
+        positive = ("length", "entrance_canal_length", "bend_length", "min_radius")
+        for name in positive:
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"tube {name} must be positive, got {getattr(self, name)!r}")
+        if not 0 < self.width_min <= self.width_max:
+            raise ValueError(
+                f"need 0 < width_min <= width_max, got {self.width_min}, {self.width_max}"
+            )
+        if self.roughness_amplitude < 0 or self.roughness_wavelength <= 0:
+            raise ValueError("roughness amplitude must be >= 0 and wavelength > 0")
+        if self.wall_friction < 0 or self.floor_friction < 0:
+            raise ValueError("friction coefficients must be >= 0")
+        if self.min_radius <= 0.5 * self.width_max + 0.15:
+            raise ValueError("min_radius must exceed half the tube width plus 0.15 m")
+        if _width_margin(self) < -1e-12:
+            raise ValueError(
+                f"roughness amplitude {self.roughness_amplitude} m does not fit in the width "
+                f"range [{self.width_min}, {self.width_max}] m"
+            )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _slope_margin(cfg: TubeConfig) -> float:
+    """How much the paper's width can fall below o_left + o_right on sloped, bumpy walls."""
+    a = cfg.roughness_amplitude
+    slope = 2.0 * math.pi * a / (0.7 * cfg.roughness_wavelength)  # steepest bump slope
+    # From P, the opposing wall tilted by `slope` is nearer by w (1 - cos slope) ~ w slope^2 / 2.
+    return 0.75 * cfg.width_max * slope**2 + (1e-3 if a > 0 else 0.0)
+
+
+def _width_margin(cfg: TubeConfig) -> float:
+    """Room left for slow width variation once roughness and slope are accounted for."""
+    half_range = 0.5 * (cfg.width_max - cfg.width_min)
+    return half_range - 2.0 * cfg.roughness_amplitude - _slope_margin(cfg)
+
+
+@dataclass
+class Tube:
+    """A generated tube: the ground truth the simulator builds and the evaluation reads."""
+
+    config: TubeConfig
+    s: np.ndarray  # (K,) arc length along the centreline (m), s[0] = 0 at the canal's start
+    centreline: np.ndarray  # (K, 2)
+    heading: np.ndarray  # (K,) centreline tangent angle (rad)
+    offset_left: np.ndarray  # (K,) distance centreline -> left wall along the normal (m)
+    offset_right: np.ndarray  # (K,) distance centreline -> right wall (m)
+    left: np.ndarray = field(init=False)  # (K, 2) exact left wall polyline (world)
+    right: np.ndarray = field(init=False)  # (K, 2) exact right wall polyline (world)
+
+    def __post_init__(self) -> None:
+        normal = np.stack([-np.sin(self.heading), np.cos(self.heading)], axis=-1)
+        self.left = self.centreline + normal * self.offset_left[:, None]
+        self.right = self.centreline - normal * self.offset_right[:, None]
+        self._tree = cKDTree(self.centreline)
+
+    @property
+    def width(self) -> np.ndarray:
+        """Local width across the centreline normal (``o_left + o_right``), per sample."""
+        return self.offset_left + self.offset_right
+
+    @property
+    def arc_length(self) -> float:
+        """Total centreline length, canal included (m)."""
+        return float(self.s[-1])
+
+    @property
+    def canal_end(self) -> float:
+        """Arc length where the entrance canal ends and the random tube begins (m)."""
+        return float(self.config.entrance_canal_length)
+
+    def walls(self) -> list[np.ndarray]:
+        """The two wall polylines, ``[left, right]``, (K, 2) each, world frame."""
+        return [self.left, self.right]
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length and signed lateral offset (left positive) of world points.
+
+        Points before the start or past the end project onto the straight extension of the
+        first or last centreline segment, so ``s`` may be negative or exceed ``arc_length``.
+        """
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        _, idx = self._tree.query(p)
+        k = len(self.s)
+        best_s = np.full(len(p), np.nan)
+        best_l = np.zeros(len(p))
+        best_d = np.full(len(p), np.inf)
+        for off in (-1, 0):  # the segments before and after the nearest sample
+            i0 = np.clip(idx + off, 0, k - 2)
+            a = self.centreline[i0]
+            b = self.centreline[i0 + 1]
+            ab = b - a
+            seg = np.linalg.norm(ab, axis=-1)
+            t = np.einsum("ij,ij->i", p - a, ab) / seg**2
+            lo = np.where(i0 == 0, -np.inf, 0.0)
+            hi = np.where(i0 == k - 2, np.inf, 1.0)
+            t = np.clip(t, lo, hi)
+            foot = a + t[:, None] * ab
+            d = np.linalg.norm(p - foot, axis=-1)
+            cross = ab[:, 0] * (p - a)[:, 1] - ab[:, 1] * (p - a)[:, 0]
+            better = d < best_d
+            best_d = np.where(better, d, best_d)
+            best_s = np.where(better, self.s[i0] + t * seg, best_s)
+            best_l = np.where(better, np.sign(cross) * d, best_l)
+        return best_s, best_l
+
+    def progress(self, points: np.ndarray) -> np.ndarray:
+        """Distance along the tube (arc length of the centreline projection) of world points."""
+        return self.project(points)[0]
+
+    def wall_offsets_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right wall offsets at arc lengths ``s`` (held constant beyond the ends)."""
+        return np.interp(s, self.s, self.offset_left), np.interp(s, self.s, self.offset_right)
+
+    def free_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed clearance to the nearer wall, positive inside the tube (the SDF's field)."""
+        s, lat = self.project(points)
+        o_left, o_right = self.wall_offsets_at(s)
+        return np.minimum(o_left - lat, o_right + lat)
+
+    def to_metadata(self) -> dict:
+        """The `tube` metadata record: parameters, seed and the exact wall polylines."""
+        return {
+            "generator": "sim.tube.generate_tube",
+            "seed": self.config.seed,
+            "config": self.config.to_dict(),
+            "arc_length_m": self.arc_length,
+            "canal_end_m": self.canal_end,
+            "sample_spacing_m": _DS,
+            "walls": {
+                "left": np.round(self.left, 6).tolist(),
+                "right": np.round(self.right, 6).tolist(),
+            },
+            "centreline": np.round(self.centreline, 6).tolist(),
+        }
+
+
+def _smooth_process(rng: np.random.Generator, s: np.ndarray, wavelength: float) -> np.ndarray:
+    """A smooth random signal in [-1, 1]: three random-phase sines near ``wavelength``."""
+    amps = rng.uniform(0.5, 1.0, size=3)
+    lams = wavelength * rng.uniform(0.7, 1.4, size=3)
+    phases = rng.uniform(0, 2 * np.pi, size=3)
+    sig = np.zeros_like(s)
+    for a, lam, ph in zip(amps, lams, phases, strict=True):
+        sig += a * np.sin(2 * np.pi * s / lam + ph)
+    return sig / amps.sum()
+
+
+def _curvature(cfg: TubeConfig, rng: np.random.Generator, s: np.ndarray) -> np.ndarray:
+    """Curvature along s: zero in the canal, then raised-cosine bends separated by straights."""
+    kappa = np.zeros_like(s)
+    pos = cfg.entrance_canal_length + rng.uniform(0.0, cfg.straight_max)
+    end = s[-1]
+    k_max = 1.0 / cfg.min_radius
+    while pos < end:
+        length = cfg.bend_length * rng.uniform(0.7, 1.3)
+        turn = math.radians(cfg.turn_max_deg) * rng.uniform(-1.0, 1.0)
+        peak = 2.0 * abs(turn) / length  # raised cosine: integral = turn, peak = 2 turn / L
+        if peak > k_max:  # too sharp: lengthen the bend so the radius stays >= min_radius
+            length = 2.0 * abs(turn) / k_max
+        inside = (s >= pos) & (s < pos + length)
+        u = (s[inside] - pos) / length
+        kappa[inside] += turn / length * (1.0 - np.cos(2.0 * np.pi * u))
+        pos += length + rng.uniform(0.0, cfg.straight_max)
+    return kappa
+
+
+def generate_tube(cfg: TubeConfig) -> Tube:
+    """Generate the tube for ``cfg`` (deterministic in ``cfg.seed``)."""
+    rng = np.random.default_rng(cfg.seed)
+    total = cfg.entrance_canal_length + cfg.length
+    n = int(round(total / _DS)) + 1
+    s = np.linspace(0.0, total, n)
+    kappa = _curvature(cfg, rng, s)
+    ds = np.diff(s)
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+    mid_heading = 0.5 * (heading[1:] + heading[:-1])
+    steps = np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1) * ds[:, None]
+    centre = np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+
+    # Width and roughness fade in over 1 m after the canal (smoothstep), so the canal is calm.
+    u = np.clip((s - cfg.entrance_canal_length) / 1.0, 0.0, 1.0)
+    ramp = u * u * (3.0 - 2.0 * u)
+    mid = 0.5 * (cfg.width_min + cfg.width_max)
+    slow = max(_width_margin(cfg), 0.0) * _smooth_process(rng, s, cfg.width_wavelength)
+    bump_l = cfg.roughness_amplitude * _smooth_process(rng, s, cfg.roughness_wavelength)
+    bump_r = cfg.roughness_amplitude * _smooth_process(rng, s, cfg.roughness_wavelength)
+    o_left = 0.5 * mid + ramp * (0.5 * slow + bump_l)
+    o_right = 0.5 * mid + ramp * (0.5 * slow + bump_r)
+    return Tube(cfg, s, centre, heading, o_left, o_right)
+
+
+def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Exact distance from each point to a polyline (nearest vertex's two segments)."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    tree = cKDTree(polyline)
+    _, idx = tree.query(points, k=min(3, len(polyline)))
+    idx = np.atleast_2d(idx.T).T if idx.ndim == 1 else idx
+    best = np.full(len(points), np.inf)
+    k = len(polyline)
+    for col in range(idx.shape[1]):
+        for off in (-1, 0):
+            i0 = np.clip(idx[:, col] + off, 0, k - 2)
+            a, b = polyline[i0], polyline[i0 + 1]
+            ab = b - a
+            t = np.clip(
+                np.einsum("ij,ij->i", points - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0
+            )
+            d = np.linalg.norm(points - (a + t[:, None] * ab), axis=-1)
+            best = np.minimum(best, d)
+    return best
+
+
+def paper_width(tube: Tube) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's width at every wall vertex: distance from P to the closest point Q on the
+    opposing wall. Returns ``(from_left, from_right)``."""
+    return distance_to_polyline(tube.left, tube.right), distance_to_polyline(tube.right, tube.left)

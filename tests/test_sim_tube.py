@@ -1,0 +1,104 @@
+"""Tube generator properties over many seeds (fast: no physics)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapely.geometry import LineString
+
+from sim.tube import TubeConfig, distance_to_polyline, generate_tube, paper_width
+
+SEEDS = range(40)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_paper_width_within_bounds_walls_never_cross_and_length(seed: int) -> None:
+    cfg = TubeConfig(seed=seed)
+    tube = generate_tube(cfg)
+    from_left, from_right = paper_width(tube)
+    width = np.concatenate([from_left, from_right])
+    assert width.min() >= cfg.width_min
+    assert width.max() <= cfg.width_max
+    left, right = LineString(tube.left), LineString(tube.right)
+    assert left.is_simple and right.is_simple
+    assert not left.intersects(right)
+    # Requested length: the random part after the canal, measured along the centreline.
+    seg = np.linalg.norm(np.diff(tube.centreline, axis=0), axis=1).sum()
+    assert seg == pytest.approx(cfg.entrance_canal_length + cfg.length, abs=1e-3)
+    assert tube.arc_length == pytest.approx(cfg.entrance_canal_length + cfg.length)
+
+
+def test_seed_reproducible_and_seeds_differ() -> None:
+    a, b, c = (generate_tube(TubeConfig(seed=s)) for s in (3, 3, 4))
+    np.testing.assert_array_equal(a.left, b.left)
+    np.testing.assert_array_equal(a.right, b.right)
+    assert np.abs(a.centreline - c.centreline).max() > 0.1
+
+
+def test_canal_is_straight_with_constant_width() -> None:
+    cfg = TubeConfig(seed=5)
+    tube = generate_tube(cfg)
+    canal = tube.s <= cfg.entrance_canal_length
+    assert np.abs(tube.heading[canal]).max() < 1e-12
+    mid = 0.5 * (cfg.width_min + cfg.width_max)
+    np.testing.assert_allclose(tube.width[canal], mid, atol=1e-12)
+
+
+def test_turning_respects_min_radius_and_turns() -> None:
+    cfg = TubeConfig(seed=7, turn_max_deg=90.0, bend_length=1.0, min_radius=1.5)
+    tube = generate_tube(cfg)
+    curvature = np.abs(np.diff(tube.heading) / np.diff(tube.s))
+    assert curvature.max() <= 1.0 / cfg.min_radius + 1e-9
+    assert curvature.max() > 0.5 / cfg.min_radius  # sharp bends were requested
+
+
+def test_straight_smooth_tube_has_exact_walls() -> None:
+    cfg = TubeConfig(
+        seed=1, turn_max_deg=0.0, roughness_amplitude=0.0, width_min=0.42, width_max=0.42
+    )
+    tube = generate_tube(cfg)
+    np.testing.assert_allclose(tube.left[:, 1], 0.21, atol=1e-12)
+    np.testing.assert_allclose(tube.right[:, 1], -0.21, atol=1e-12)
+
+
+def test_progress_and_free_distance_on_known_points() -> None:
+    cfg = TubeConfig(
+        seed=1, turn_max_deg=0.0, roughness_amplitude=0.0, width_min=0.42, width_max=0.42
+    )
+    tube = generate_tube(cfg)
+    pts = np.array([[1.0, 0.0], [2.5, 0.1], [3.0, -0.3], [-0.5, 0.0], [30.0, 0.0]])
+    np.testing.assert_allclose(tube.progress(pts), [1.0, 2.5, 3.0, -0.5, 30.0], atol=1e-9)
+    np.testing.assert_allclose(tube.free_distance(pts)[:3], [0.21, 0.11, -0.09], atol=1e-9)
+
+
+def test_progress_in_a_bend_follows_the_centreline() -> None:
+    tube = generate_tube(TubeConfig(seed=2, turn_max_deg=80.0))
+    idx = np.arange(100, len(tube.s) - 100, 97)
+    normal = np.stack([-np.sin(tube.heading[idx]), np.cos(tube.heading[idx])], axis=-1)
+    pts = tube.centreline[idx] + 0.1 * normal  # 10 cm to the left of the centreline
+    s, lat = tube.project(pts)
+    np.testing.assert_allclose(s, tube.s[idx], atol=2e-3)
+    np.testing.assert_allclose(lat, 0.1, atol=1e-4)
+
+
+def test_distance_to_polyline_exact() -> None:
+    line = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]])
+    pts = np.array([[0.5, 0.3], [-1.0, 0.0], [1.5, 0.0]])
+    np.testing.assert_allclose(
+        distance_to_polyline(pts, line), [0.3, 1.0, np.sqrt(2) / 4], atol=1e-12
+    )
+
+
+def test_metadata_carries_seed_parameters_and_walls() -> None:
+    tube = generate_tube(TubeConfig(seed=11, length=3.0))
+    meta = tube.to_metadata()
+    assert meta["seed"] == 11 and meta["config"]["length"] == 3.0
+    np.testing.assert_allclose(np.array(meta["walls"]["left"]), tube.left, atol=1e-6)
+    np.testing.assert_allclose(np.array(meta["walls"]["right"]), tube.right, atol=1e-6)
+
+
+def test_bad_config_is_rejected() -> None:
+    with pytest.raises(ValueError, match="roughness"):
+        TubeConfig(roughness_amplitude=0.03)
+    with pytest.raises(ValueError, match="width_min"):
+        TubeConfig(width_min=0.5, width_max=0.4)
