@@ -194,3 +194,197 @@ def sweep_command(
         table.add_row(f"{s['value']:g}", str(s["n_runs"]), str(s["n_failed"]), *cells)
     Console().print(table)
     typer.echo(f"wrote {out}/results.csv")
+
+
+@app.command("record")
+def record_command(
+    out: Path = typer.Option(..., "--out", "-o", help="Run log to write (.mcap)."),
+    seed: int = typer.Option(0, "--seed", help="Tube seed (the random tube generator)."),
+    length: float = typer.Option(20.0, "--length", help="Random tube length after the canal (m)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing log."),
+    canal_length: float = typer.Option(7.0, "--canal-length", help="Entrance canal (m)."),
+    turn_max_deg: float = typer.Option(60.0, "--turn-max-deg", help="Largest turn of one bend."),
+    bend_length: float = typer.Option(3.0, "--bend-length", help="Length of a bend (m)."),
+    min_radius: float = typer.Option(1.5, "--min-radius", help="Smallest centreline radius (m)."),
+    straight_max: float = typer.Option(1.5, "--straight-max", help="Longest straight (m)."),
+    width_min: float = typer.Option(0.40, "--width-min", help="Tube width lower bound (m)."),
+    width_max: float = typer.Option(0.45, "--width-max", help="Tube width upper bound (m)."),
+    roughness: float = typer.Option(0.005, "--roughness", help="Wall bump amplitude (m)."),
+    roughness_wavelength: float = typer.Option(
+        0.6, "--roughness-wavelength", help="Wall bump wavelength (m)."
+    ),
+    wall_friction: float = typer.Option(0.9, "--wall-friction", help="Wall friction coefficient."),
+    floor_friction: float = typer.Option(0.001, "--floor-friction", help="Floor friction."),
+    segments: int = typer.Option(40, "--segments", help="Number of snake segments n."),
+    segment_length: float = typer.Option(0.15, "--segment-length", help="Segment length L (m)."),
+    segment_width: float = typer.Option(0.05, "--segment-width", help="Segment width W (m)."),
+    segment_height: float = typer.Option(0.05, "--segment-height", help="Segment height H (m)."),
+    max_torque: float = typer.Option(1.5, "--max-torque", help="Servo torque limit (N m)."),
+    joint_amp_deg: float = typer.Option(70.0, "--joint-amp-deg", help="Gait jointAmp (deg)."),
+    mask_speed: float = typer.Option(8.0, "--mask-speed", help="Mask speed (joints/s)."),
+    dt: float = typer.Option(1.0 / 480.0, "--dt", help="Physics time step (s)."),
+    solver_iterations: int = typer.Option(50, "--solver-iterations", help="Bullet solver."),
+    control_rate: float = typer.Option(48.0, "--control-rate", help="Sample rate (Hz)."),
+    max_time: float = typer.Option(1200.0, "--max-time", help="Gait time limit (s)."),
+    joint_noise_deg: float = typer.Option(
+        0.0, "--joint-noise-deg", help="Sensor model: Gaussian noise on measured angles (deg)."
+    ),
+    joint_bias_deg: float = typer.Option(0.0, "--joint-bias-deg", help="Sensor bias (deg)."),
+    joint_quantisation_deg: float = typer.Option(
+        0.0, "--joint-quantisation-deg", help="Encoder step (deg); 0 = exact."
+    ),
+    noise_seed: int = typer.Option(0, "--noise-seed", help="Seed of the sensor noise."),
+    ground_truth_rate: float = typer.Option(
+        20.0, "--ground-truth-rate", help="Ground-truth segment poses per second."
+    ),
+) -> None:
+    """Simulate one run in a random tube and write its log (MCAP, opens in Foxglove)."""
+    import math
+    import sys
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from proprioslam.robot import RobotModel
+
+    if out.exists() and not force:
+        fail(f"{out} exists (use --force to overwrite it)")
+    if not out.parent.is_dir():
+        fail(f"output folder {out.parent} does not exist")
+    try:
+        from sim.gait import GaitConfig
+        from sim.recorder import record
+        from sim.tube import TubeConfig
+        from sim.world import SimConfig, import_pybullet
+
+        import_pybullet()  # its build banner must not reach our stdout
+        tube_cfg = TubeConfig(
+            seed=seed,
+            length=length,
+            entrance_canal_length=canal_length,
+            turn_max_deg=turn_max_deg,
+            bend_length=bend_length,
+            min_radius=min_radius,
+            straight_max=straight_max,
+            width_min=width_min,
+            width_max=width_max,
+            roughness_amplitude=roughness,
+            roughness_wavelength=roughness_wavelength,
+            wall_friction=wall_friction,
+            floor_friction=floor_friction,
+        )
+        robot = RobotModel(
+            n_segments=segments,
+            segment_length=segment_length,
+            segment_width=segment_width,
+            segment_height=segment_height,
+            max_torque=max_torque,
+        )
+        gait_cfg = GaitConfig(joint_amp_deg=joint_amp_deg, mask_speed=mask_speed)
+        sim_cfg = SimConfig(
+            dt=dt,
+            solver_iterations=solver_iterations,
+            control_rate_hz=control_rate,
+            max_time=max_time,
+            joint_noise_std_deg=joint_noise_deg,
+            joint_bias_deg=joint_bias_deg,
+            joint_quantisation_deg=joint_quantisation_deg,
+            seed=noise_seed,
+        )
+    except ImportError as exc:
+        fail(f"the simulator needs pybullet ({exc})")
+    except ValueError as exc:
+        fail(str(exc))
+    console = Console(stderr=True)
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.1f} m"),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("building world", total=1.0, status="")
+
+        def show(p) -> None:
+            rtf = p.real_time_factor
+            bar.update(
+                task,
+                description="recording",
+                completed=min(max(p.progress_m, 0.0), p.total_m),
+                total=p.total_m,
+                status=f"t={p.sim_time_s:.0f} s  {rtf:.1f}x real time"
+                if math.isfinite(rtf)
+                else "",
+            )
+
+        try:
+            path, result = record(
+                out,
+                tube_cfg,
+                robot,
+                gait_cfg,
+                sim_cfg,
+                progress=show,
+                force=force,
+                ground_truth_rate_hz=ground_truth_rate,
+                command_line=["proprioslam", *sys.argv[1:]],
+            )
+        except (FileExistsError, FileNotFoundError, ValueError) as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            fail(f"interrupted; the log was closed: {out}", code=130)
+    size = path.stat().st_size / 1e6
+    typer.echo(
+        f"{path}: {result.reason}, {result.progress_m:.2f} m along the tube in "
+        f"{result.sim_time_s:.1f} s sim time ({result.n_samples} samples, {result.cycles} cycles), "
+        f"{result.wall_time_s:.0f} s wall clock, {size:.1f} MB"
+    )
+
+
+@app.command("info")
+def info_command(
+    log: Path = typer.Argument(..., help="Run log (.mcap) to describe."),
+    allow_truncated: bool = typer.Option(
+        False, "--allow-truncated", help="Describe what a truncated log holds instead of failing."
+    ),
+) -> None:
+    """Describe a run log: duration, samples, rates, robot/gait/prior, ground truth, problems."""
+    import math
+
+    from proprioslam.runlog import LogError, run_info
+
+    try:
+        info = run_info(log, allow_truncated=allow_truncated)
+    except LogError as exc:
+        fail(str(exc))
+    run = info.run
+    r = run.robot
+    state = "truncated" if run.truncated else "complete"
+    lines = [
+        f"{log}: {info.size_bytes / 1e6:.2f} MB, {state}",
+        f"duration {run.duration_s:.2f} s, {run.n_samples} joint-state samples at "
+        f"{info.rate_hz:.1f} Hz",
+        f"robot: {r.n_segments} segments of {r.segment_length:g} x {r.segment_width:g} x "
+        f"{r.segment_height:g} m, joint limit {math.degrees(r.joint_limit_rad):.0f} deg, "
+        f"max torque {r.max_torque:g} N m",
+        "gait: "
+        + ", ".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in run.gait.items()
+        ),
+        f"prior: tube width {run.prior['width_min']:g} to {run.prior['width_max']:g} m",
+    ]
+    for topic, (schema, count, rate) in info.topics.items():
+        rate_text = f" at {rate:.1f} Hz" if math.isfinite(rate) else ""
+        lines.append(f"topic {topic}: {schema}, {count} messages{rate_text}")
+    lines.append(f"ground truth: {'present' if info.has_ground_truth else 'none'}")
+    if info.outcome:
+        o = info.outcome
+        lines.append(
+            f"outcome: {o.get('reason', '?')}, {o.get('progress_m', math.nan):.2f} m along the "
+            f"tube, {o.get('cycles', '?')} cycles"
+        )
+    lines.append("problems: " + ("; ".join(run.warnings) if run.warnings else "none"))
+    typer.echo("\n".join(lines))
+    for warning in run.warnings:
+        typer.echo(f"warning: {warning}", err=True)
