@@ -346,22 +346,28 @@ def comparison_table(runs: Sequence[RunOutputs]) -> Any:
 
 
 # ---------------------------------------------------------------------------- plots
-def _draw_geometry(ax: Any, geom: Any, **style: Any) -> bool:
-    """Fill a shapely (Multi)Polygon; returns whether anything was drawn."""
+def draw_polygons(ax: Any, geom: Any, **style: Any) -> bool:
+    """Fill a shapely (Multi)Polygon, holes left open; returns whether anything was drawn."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+    from shapely.geometry.polygon import orient
+
     if geom is None or geom.is_empty:
         return False
-    polys = getattr(geom, "geoms", [geom])
-    first = True
-    for p in polys:
-        if p.geom_type != "Polygon":
+    paths = []
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.geom_type != "Polygon" or poly.is_empty:
             continue
-        x, y = p.exterior.xy
-        kw = dict(style)
-        if not first:
-            kw.pop("label", None)
-        ax.fill(x, y, **kw)
-        first = False
-    return not first
+        poly = orient(poly, 1.0)  # exterior CCW, holes CW: non-zero winding leaves holes open
+        rings = [poly.exterior, *poly.interiors]
+        paths.extend(MplPath(np.asarray(r.coords)[:, :2], closed=True) for r in rings)
+    if not paths:
+        return False
+    patch = PathPatch(MplPath.make_compound_path(*paths), **style)
+    ax.add_patch(patch)
+    ax.update_datalim(patch.get_path().vertices)
+    ax.autoscale_view()
+    return True
 
 
 def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
@@ -388,10 +394,10 @@ def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
         if run.trajectory_optimised is not None:
             p = run.trajectory_optimised
             ax_t.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.0, label="optimised")
-        drew = _draw_geometry(
+        drew = draw_polygons(
             ax_m, run.free_space_raw, color="tab:red", alpha=0.35, lw=0, label="free (raw)"
         )
-        drew |= _draw_geometry(
+        drew |= draw_polygons(
             ax_m,
             run.free_space_optimised,
             color="tab:blue",

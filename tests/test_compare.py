@@ -232,3 +232,27 @@ def test_cli_compare_draws_ground_truth_through_the_evaluation_reader(
         app, ["compare", str(d), "--no-ground-truth", "--out", str(tmp_path / "c.png")]
     )
     assert res.exit_code == 0 and calls == [log]
+
+
+def test_free_space_holes_stay_open_in_the_drawing() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ring = Polygon([(0, 0), (4, 0), (4, 4), (0, 4)], holes=[[(1, 1), (1, 3), (3, 3), (3, 1)]])
+    fig, ax = plt.subplots()
+    assert compare.draw_polygons(ax, ring, color="b")
+    ax.set_xlim(-1, 5)
+    ax.set_ylim(-1, 5)
+    fig.canvas.draw()
+    pixels = np.asarray(fig.canvas.buffer_rgba())
+
+    def colour_at(x: float, y: float) -> np.ndarray:
+        px, py = ax.transData.transform((x, y))
+        return pixels[pixels.shape[0] - int(py), int(px), :3]
+
+    assert colour_at(0.5, 0.5).tolist() == [0, 0, 255]  # the ring is filled
+    assert colour_at(2.0, 2.0).tolist() == [255, 255, 255]  # the hole is not
+    assert not compare.draw_polygons(ax, None) and not compare.draw_polygons(ax, Polygon())
+    plt.close(fig)
