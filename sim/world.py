@@ -1,0 +1,378 @@
+"""`simulate(...)`: build the tube world, start the snake in the entrance canal, step the gait.
+
+One call = one run: the world is rebuilt (new pybullet DIRECT client), so the same configs
+give a bit-identical run. The callback gets one `Sample` per control tick, from the first tick
+of the gait (``t = 0``) after the start procedure: the snake is laid straight along the canal's
+centreline, the servo targets ramp to the gait's ``t = 0`` shape, then are held still.
+
+Physics choices (validated in ../shared/FACTS.md and by tests/test_sim_physics.py):
+gravity is off because the planar base carries the weight, and the floor's Coulomb friction
+(``TubeConfig.floor_friction``) is applied as an explicit force ``-mu m g v/|v|`` on every
+segment (regularised below 5 mm/s so a still segment is not pushed); link damping is 0 (it
+made pybullet drift); the snake's lateral friction is 1.0 so the wall's coefficient is the
+product Bullet uses.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import tempfile
+import time as _time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from proprioslam.robot import RobotModel
+from sim.gait import GaitConfig, commanded_angles
+from sim.sdf import write_tube_sdf, write_tube_urdf
+from sim.snake import SnakeHandles, segment_mass, snake_urdf
+from sim.tube import Tube, TubeConfig, generate_tube
+
+__all__ = ["Sample", "SimConfig", "SimResult", "simulate", "import_pybullet"]
+
+_G = 9.81
+_V_REG = 0.005  # m/s: below this the floor friction force is proportional to speed
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics, control, stopping and sensor settings of one run.
+
+    The control rate (the sample rate of the callback and of the servo target updates) is
+    48 Hz: the mask front passes a joint every 1/8 s at the default speed, so each joint's
+    rise and fall is sampled ~6 times per joint unit; the reference-point detector's ~20-sample
+    variance window then spans ~0.4 s (the authors' code used ~20 samples); and 48 divides
+    480 and 960, so a tick is a whole number of physics steps.
+    """
+
+    dt: float = 1.0 / 480.0  # physics time step (s)
+    solver_iterations: int = 50
+    control_rate_hz: float = 48.0
+    max_time: float = 1200.0  # gait time limit (s)
+    stall_cycles: int = 3  # stop when the middle segment gained < stall_progress in this many
+    stall_progress: float = 0.05  # m
+    ramp_time: float = 3.0  # start: targets ramp to the gait's t = 0 shape (s)
+    hold_time: float = 2.0  # start: then held (s)
+    servo_gain: float = 24.0  # 1/s: servo's desired velocity = gain * error + target velocity
+    servo_max_velocity: float = 4.0  # rad/s
+    snake_friction: float = 1.0  # Bullet multiplies it with the wall's
+    joint_noise_std_deg: float = 0.0  # sensor model: Gaussian noise on measured angles
+    joint_bias_deg: float = 0.0  # constant offset on every measured angle
+    joint_quantisation_deg: float = 0.0  # encoder step; 0 = exact
+    seed: int = 0  # sensor noise seed
+
+    def __post_init__(self) -> None:
+        steps = self.steps_per_tick
+        if steps < 1 or abs(steps * self.dt * self.control_rate_hz - 1.0) > 1e-9:
+            raise ValueError(
+                f"control period 1/{self.control_rate_hz} s must be a whole number of "
+                f"physics steps of {self.dt} s"
+            )
+        if self.solver_iterations < 1 or self.stall_cycles < 1 or self.max_time <= 0:
+            raise ValueError("solver_iterations, stall_cycles and max_time must be positive")
+
+    @property
+    def steps_per_tick(self) -> int:
+        return int(round(1.0 / (self.dt * self.control_rate_hz)))
+
+    def to_dict(self) -> dict:
+        """The `sim` metadata record (package versions added by `sim_metadata`)."""
+        return asdict(self)
+
+
+@dataclass
+class Sample:
+    """One control tick: what the robot senses plus ground truth (segment_poses)."""
+
+    t: float  # gait time (s), 0 at the first tick
+    measured: np.ndarray  # (n-1,) joint angles through the sensor model (rad)
+    commanded: np.ndarray  # (n-1,) servo targets (rad)
+    mask: np.ndarray  # (n-1,) f_mask values
+    segment_poses: np.ndarray  # (n, 3) world centre pose of every segment, head first
+
+
+@dataclass
+class SimResult:
+    """How a run ended and what it achieved."""
+
+    reason: str  # "reached_end" | "time_limit" | "stall" | "interrupted"
+    sim_time_s: float  # gait time simulated (start procedure excluded)
+    n_samples: int
+    progress_m: float  # head's distance gained along the tube
+    wall_time_s: float
+    cycles: int  # completed gait cycles
+    start_time_s: float = 0.0  # simulated start procedure (s)
+    physics_steps: int = 0
+    cycle_progress_m: list[float] = field(default_factory=list)  # middle segment, per cycle
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Silence C-level stdout (pybullet's build banner and SDF loader warnings)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def import_pybullet():
+    """Import pybullet without its banner on stdout (a CLI's stdout stays clean)."""
+    with _quiet_stdout():
+        import pybullet
+
+    return pybullet
+
+
+def sim_metadata(sim: SimConfig) -> dict:
+    """The `sim` record: settings plus the versions that produced the physics."""
+    import importlib.metadata as md
+
+    versions = {}
+    for pkg in ("pybullet", "numpy", "scipy"):
+        with contextlib.suppress(md.PackageNotFoundError):
+            versions[pkg] = md.version(pkg)
+    return {**sim.to_dict(), "versions": versions, "python": sys.version.split()[0]}
+
+
+class _World:
+    """A built world: pybullet client, tube, snake; freed by `close`."""
+
+    def __init__(self, tube: Tube, robot: RobotModel, sim: SimConfig, workdir: Path) -> None:
+        self.p = p = import_pybullet()
+        self.tube, self.robot, self.sim = tube, robot, sim
+        self.client = c = p.connect(p.DIRECT)
+        p.resetSimulation(physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=sim.dt,
+            numSolverIterations=sim.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        p.setGravity(0, 0, 0, physicsClientId=c)
+        cdf = write_tube_sdf(tube, workdir / "tube.cdf")
+        tube_urdf = write_tube_urdf(cdf, workdir / "tube.urdf")
+        snake_path = workdir / "snake.urdf"
+        snake_path.write_text(snake_urdf(robot))
+        with _quiet_stdout():
+            self.tube_body = p.loadURDF(str(tube_urdf), useFixedBase=True, physicsClientId=c)
+        p.changeDynamics(
+            self.tube_body,
+            -1,
+            lateralFriction=tube.config.wall_friction,
+            restitution=0.0,
+            physicsClientId=c,
+        )
+        # Lay the snake straight along the canal: its tail 0.3 m from the canal's back.
+        n, m, seg = robot.n_segments, robot.middle, robot.segment_length
+        s_mid = 0.3 + (n - m - 0.5) * seg
+        xy = np.array([np.interp(s_mid, tube.s, tube.centreline[:, k]) for k in (0, 1)])
+        th = float(np.interp(s_mid, tube.s, tube.heading))
+        self.snake = h = SnakeHandles.load(p, c, robot, snake_path, (xy[0], xy[1], th))
+        for link in h.segments:
+            p.changeDynamics(
+                h.body,
+                link,
+                lateralFriction=sim.snake_friction,
+                restitution=0.0,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                physicsClientId=c,
+            )
+        p.changeDynamics(h.body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        self.floor_force = tube.config.floor_friction * segment_mass(robot) * _G
+        self.steps = 0
+
+    def close(self) -> None:
+        self.p.disconnect(physicsClientId=self.client)
+
+    def set_targets(self, q_now: np.ndarray, q_next: np.ndarray, period: float) -> None:
+        """Position servos towards ``q_next`` (robot convention) with its finite-difference rate.
+
+        One call per joint: only `setJointMotorControl2` takes the servo's ``maxVelocity``
+        (a limit on the motor's desired speed; the joint itself stays free to move faster, which
+        the wall contacts need: clamping joint speed lets segments sink into the walls).
+        """
+        p, h, sim, c = self.p, self.snake, self.sim, self.client
+        pos = h.sign * q_next
+        vel = h.sign * (q_next - q_now) / period
+        kp = sim.servo_gain * sim.dt
+        for j, qt, vt in zip(h.joints, pos.tolist(), vel.tolist(), strict=True):
+            p.setJointMotorControl2(
+                h.body,
+                j,
+                p.POSITION_CONTROL,
+                targetPosition=qt,
+                targetVelocity=vt,
+                force=self.robot.max_torque,
+                positionGain=kp,
+                velocityGain=1.0,
+                maxVelocity=sim.servo_max_velocity,
+                physicsClientId=c,
+            )
+
+    def step(self, n_steps: int) -> None:
+        p, c, h = self.p, self.client, self.snake
+        for _ in range(n_steps):
+            if self.floor_force > 0.0:
+                states = p.getLinkStates(
+                    h.body, h.segments, computeLinkVelocity=1, physicsClientId=c
+                )
+                for link, st in zip(h.segments, states, strict=True):
+                    vx, vy = st[6][0], st[6][1]
+                    f = self.floor_force / max(math.hypot(vx, vy), _V_REG)
+                    p.applyExternalForce(
+                        h.body,
+                        link,
+                        (-f * vx, -f * vy, 0.0),
+                        st[0],
+                        p.WORLD_FRAME,
+                        physicsClientId=c,
+                    )
+            p.stepSimulation(physicsClientId=c)
+        self.steps += n_steps
+
+    def joint_angles(self) -> np.ndarray:
+        """True joint angles in the robot convention (q[j], joint 0 at the head)."""
+        states = self.p.getJointStates(
+            self.snake.body, self.snake.joints, physicsClientId=self.client
+        )
+        return self.snake.sign * np.array([s[0] for s in states])
+
+    def segment_poses(self) -> np.ndarray:
+        """World (x, y, theta) of every segment centre, head first."""
+        states = self.p.getLinkStates(
+            self.snake.body, self.snake.segments, physicsClientId=self.client
+        )
+        out = np.empty((len(states), 3))
+        for i, st in enumerate(states):
+            (x, y, _), (_, _, qz, qw) = st[0], st[1]
+            out[i] = x, y, 2.0 * math.atan2(qz, qw)
+        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        return out
+
+
+class _Sensor:
+    """Measured joint angles: exact by default; noise, bias and quantisation in degrees."""
+
+    def __init__(self, sim: SimConfig) -> None:
+        self.rng = np.random.default_rng(sim.seed)
+        self.std = math.radians(sim.joint_noise_std_deg)
+        self.bias = math.radians(sim.joint_bias_deg)
+        self.step = math.radians(sim.joint_quantisation_deg)
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        out = q + self.bias
+        if self.std > 0:
+            out = out + self.rng.normal(0.0, self.std, size=q.shape)
+        if self.step > 0:
+            out = np.round(out / self.step) * self.step
+        return out
+
+
+def simulate(
+    tube: TubeConfig,
+    robot: RobotModel,
+    gait: GaitConfig,
+    sim: SimConfig,
+    on_sample: Callable[[Sample], None],
+    on_start: Callable[[Tube], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> SimResult:
+    """Run the snake through the tube until the head reaches the end, a limit, or a stall."""
+    wall0 = _time.perf_counter()
+    world_tube = generate_tube(tube)
+    with tempfile.TemporaryDirectory(prefix="proprioslam-sim-") as tmp:
+        world = _World(world_tube, robot, sim, Path(tmp))
+        try:
+            return _run(world, gait, on_sample, on_start, stop, wall0)
+        finally:
+            world.close()
+
+
+def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: float) -> SimResult:
+    robot, sim, tube = world.robot, world.sim, world.tube
+    n = robot.n_segments
+    period = 1.0 / sim.control_rate_hz
+    k_step = sim.steps_per_tick
+    sensor = _Sensor(sim)
+
+    # Start procedure: ramp from straight to the gait's t = 0 shape (smoothstep), then hold.
+    shape0, _ = commanded_angles(gait, n, 0.0)
+    n_ramp = int(round(sim.ramp_time / period))
+    n_hold = int(round(sim.hold_time / period))
+    prev = np.zeros(robot.n_joints)
+    for k in range(n_ramp + n_hold):
+        u = min(1.0, (k + 1) / max(n_ramp, 1))
+        target = shape0 * (u * u * (3.0 - 2.0 * u))
+        world.set_targets(prev, target, period)
+        world.step(k_step)
+        prev = target
+    start_time = (n_ramp + n_hold) * period
+    if on_start is not None:
+        on_start(tube)
+
+    cycle_time = gait.cycle_time(n)
+    mid = robot.middle
+    poses = world.segment_poses()
+    head_s0 = float(tube.progress(poses[0, :2])[0])
+    cycle_start_s = float(tube.progress(poses[mid, :2])[0])
+    cycle_progress: list[float] = []
+    n_samples = 0
+    reason = "time_limit"
+    k = 0
+    while True:
+        t = k * period
+        commanded, mask = commanded_angles(gait, n, t)
+        q = world.joint_angles()
+        sample = Sample(t, sensor(q), commanded, mask, poses)
+        on_sample(sample)
+        n_samples += 1
+        head_s = float(tube.progress(poses[0, :2])[0])
+        if head_s >= tube.arc_length:
+            reason = "reached_end"
+            break
+        cycle = int(math.floor((t + 1e-9) / cycle_time))
+        if cycle > len(cycle_progress):  # a cycle just completed
+            s_mid = float(tube.progress(poses[mid, :2])[0])
+            cycle_progress.append(s_mid - cycle_start_s)
+            cycle_start_s = s_mid
+            recent = cycle_progress[-sim.stall_cycles :]
+            if len(recent) == sim.stall_cycles and sum(recent) < sim.stall_progress:
+                reason = "stall"
+                break
+        if t + period > sim.max_time + 1e-9:
+            reason = "time_limit"
+            break
+        if stop is not None and stop():
+            reason = "interrupted"
+            break
+        target_next, _ = commanded_angles(gait, n, t + period)
+        world.set_targets(commanded, target_next, period)
+        world.step(k_step)
+        poses = world.segment_poses()
+        k += 1
+    head_s = float(tube.progress(poses[0, :2])[0])
+    return SimResult(
+        reason=reason,
+        sim_time_s=k * period,
+        n_samples=n_samples,
+        progress_m=head_s - head_s0,
+        wall_time_s=_time.perf_counter() - wall0,
+        cycles=len(cycle_progress),
+        start_time_s=start_time,
+        physics_steps=world.steps,
+        cycle_progress_m=cycle_progress,
+    )
