@@ -577,7 +577,8 @@ class RunWriter:
             self._seq[self._channels[topic]] = 0
         self._mcap.flush()
         self._last_ns: int | None = None
-        self._next_gt_ns: int | None = None
+        self._last_gt_ns: int | None = None
+        self._last_dt_ns = 0
         self._pending_gt: tuple[int, np.ndarray] | None = None
         self._js_buf: list[tuple[int, np.ndarray]] = []
         self._gt_buf: list[tuple[int, np.ndarray]] = []
@@ -667,18 +668,20 @@ class RunWriter:
             self.flush()  # close the chunk: a killed recorder keeps it
             self._chunk_start_ns = ns
         self._js_buf.append((ns, row.reshape(-1)))
+        if self._last_ns is not None:
+            self._last_dt_ns = ns - self._last_ns
         self._last_ns = ns
         self.n_samples += 1
         if segment_poses is not None:
             poses = np.asarray(segment_poses, dtype=float)
             if poses.shape != (self.robot.n_segments, 3) or not np.isfinite(poses).all():
                 raise ValueError(f"segment_poses must be finite ({self.robot.n_segments}, 3)")
-            if self._next_gt_ns is None or ns >= self._next_gt_ns:
+            # Never leave a gap longer than the period: write now if waiting for the next
+            # sample (expected one sample interval later) would overshoot it.
+            last, step = self._last_gt_ns, self._last_dt_ns
+            if last is None or ns + step - last > self._gt_period_ns:
                 self._gt_buf.append((ns, poses.copy()))
-                start = ns if self._next_gt_ns is None else self._next_gt_ns
-                self._next_gt_ns = start + self._gt_period_ns * (
-                    (ns - start) // self._gt_period_ns + 1
-                )
+                self._last_gt_ns = ns
                 self._pending_gt = None
             else:
                 self._pending_gt = (ns, poses.copy())
@@ -976,6 +979,9 @@ def read_mcap(
                 f"{path}: corrupt MCAP record at byte {off} ({type(exc).__name__}: {exc})"
             ) from None
         off = body + length
+    for cid in list(contents.channels):  # channels without messages are listed too
+        if cid not in by_channel:
+            channel_for(cid)
     return contents
 
 
