@@ -149,10 +149,12 @@ class PoseGraph:
         self._result_values: gtsam.Values | None = None
         self.method: str | None = None
         self.iterations: int = 0
+        self.converged: bool = False  # stopped by its tolerance, not by max_iterations
         # iSAM2 state: the solver and how much of the graph it has already been given.
         self._isam: gtsam.ISAM2 | None = None
         self._isam_n_factors = 0
         self._isam_keys: set[int] = set()
+        self._isam_factorization = "CHOLESKY"
 
     # ------------------------------------------------------------------ building
     @property
@@ -278,9 +280,9 @@ class PoseGraph:
         self._validate()
         try:
             if method == "lm":
-                values, iterations = self._optimise_lm(max_iterations, tolerance)
+                values, iterations, converged = self._optimise_lm(max_iterations, tolerance)
             elif method == "isam2":
-                values, iterations = self._optimise_isam2(max_iterations, tolerance)
+                values, iterations, converged = self._optimise_isam2(max_iterations, tolerance)
             else:
                 raise PoseGraphError(f"unknown optimiser {method!r}; use 'lm' or 'isam2'")
         except RuntimeError as exc:
@@ -293,20 +295,39 @@ class PoseGraph:
         self._result = {k: by_key[k] for k in self._initial}
         self.method = method
         self.iterations = iterations
+        self.converged = converged
         return {k: v.copy() for k, v in self._result.items()}
 
-    def _optimise_lm(self, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, int]:
+    def _optimise_lm(self, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, int, bool]:
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(int(max_iterations))
         params.setRelativeErrorTol(tolerance)
         params.setAbsoluteErrorTol(tolerance)
         optimizer = gtsam.LevenbergMarquardtOptimizer(self._graph, self._values, params)
         values = optimizer.optimize()
-        return values, int(optimizer.iterations())
+        iterations = int(optimizer.iterations())
+        return values, iterations, iterations < max_iterations
 
-    def _optimise_isam2(self, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, int]:
+    def _optimise_isam2(
+        self, max_iterations: int, tolerance: float
+    ) -> tuple[gtsam.Values, int, bool]:
+        try:
+            return self._run_isam2(max_iterations, tolerance)
+        except RuntimeError:
+            if self._isam_factorization == "QR":
+                raise
+        # Cholesky gave up (badly conditioned, e.g. a long drifting chain): start a QR-based
+        # iSAM2 from scratch on the whole graph, which is slower but copes.
+        self._isam_factorization = "QR"
+        self._isam = None
+        self._isam_n_factors = 0
+        self._isam_keys = set()
+        return self._run_isam2(max_iterations, tolerance)
+
+    def _run_isam2(self, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, int, bool]:
         if self._isam is None:
             params = gtsam.ISAM2Params()
+            params.setFactorization(self._isam_factorization)
             params.setRelinearizeThreshold(0.0)  # relinearise every variable each update
             params.relinearizeSkip = 1
             gauss_newton = gtsam.ISAM2GaussNewtonParams()
@@ -332,6 +353,7 @@ class PoseGraph:
         best, best_error = estimate, self._graph.error(estimate)
         previous = gtsam.utilities.extractPose2(estimate)
         iterations = 1
+        converged = False
         while iterations < max_iterations:
             self._isam.update()
             iterations += 1
@@ -345,8 +367,9 @@ class PoseGraph:
             if error < best_error:
                 best, best_error = estimate, error
             if settled or float(change.max()) < tolerance:
+                converged = True
                 break
-        return best, iterations
+        return best, iterations, converged
 
     def _require_result(self, what: str) -> gtsam.Values:
         if self._result_values is None:

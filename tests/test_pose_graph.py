@@ -104,8 +104,11 @@ def test_isam2_gives_the_same_answer_as_batch(robust: str | None) -> None:
         robust=robust,
     )
     lm = as_array(graph.optimise("lm"), n)
+    assert graph.converged
+    lm_error = graph.error()
     isam = as_array(graph.optimise("isam2"), n)
-    assert graph.method == "isam2"
+    assert graph.method == "isam2" and graph.converged
+    assert graph.error() == pytest.approx(lm_error, rel=1e-9)
     np.testing.assert_allclose(isam, lm, atol=1e-6)
 
 
@@ -366,3 +369,11 @@ def test_marginals_fall_back_to_qr_when_cholesky_gives_up(monkeypatch) -> None:
     qr = graph.marginals()
     for k in range(30):
         np.testing.assert_allclose(qr[k], cholesky[k], rtol=1e-6, atol=1e-14)
+
+
+def test_running_out_of_iterations_is_reported() -> None:
+    _, _, graph, _ = chain(30, seed=6)
+    graph.optimise("lm", max_iterations=1)
+    assert not graph.converged and graph.iterations == 1
+    graph.optimise("lm")
+    assert graph.converged and graph.iterations > 1
