@@ -7,13 +7,18 @@ ground-truth segment poses come from the robot's kinematics on a slowly advancin
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+from mcap.writer import CompressionType, IndexType, Writer
 
 from proprioslam.robot import RobotModel, compose
+
+ROBOT = RobotModel()
 
 
 @dataclass
@@ -67,3 +72,110 @@ def synthetic_walls(length_m: float = 5.0, width_m: float = 0.42) -> list[np.nda
     """Two straight wall polylines."""
     x = np.linspace(-1.0, length_m, 50)
     return [np.stack([x, np.full_like(x, s * width_m / 2)], axis=1) for s in (1.0, -1.0)]
+
+
+# ---------------------------------------------------------------- bad inputs
+def raw_log(
+    path: Path,
+    messages: list,
+    *,
+    metadata: dict | None = None,
+    schema: str = "proprioslam.JointState",
+    topic: str = "/joint_states",
+    finish: bool = True,
+) -> Path:
+    """An MCAP written with the plain mcap Writer: any content, including bad content."""
+    if metadata is None:
+        metadata = {
+            "robot": {k: json.dumps(v) for k, v in ROBOT.to_dict().items()},
+            "gait": {"jointAmp": "70"},
+            "prior": {"width_min": "0.4", "width_max": "0.45"},
+        }
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+        w.start()
+        for name, record in metadata.items():
+            w.add_metadata(name, record)
+        sid = w.register_schema(schema, "jsonschema", b"{}")
+        cid = w.register_channel(topic, "json", sid)
+        for k, msg in enumerate(messages):
+            data = msg if isinstance(msg, bytes) else json.dumps(msg).encode()
+            w.add_message(cid, log_time=k, data=data, publish_time=k)
+        if finish:
+            w.finish()
+        else:
+            w.flush()
+    return path
+
+
+def js(k: int, nj: int = 39, value: float = 0.1, sec: int | None = None) -> dict:
+    return {
+        "timestamp": {"sec": k if sec is None else sec, "nsec": 0},
+        "measured": [value] * nj,
+        "commanded": [0.2] * nj,
+        "mask": [1.0] * nj,
+    }
+
+
+GOOD = [js(k) for k in range(5)]
+META_OK = {
+    "robot": {k: json.dumps(v) for k, v in ROBOT.to_dict().items()},
+    "gait": {"jointAmp": "70"},
+    "prior": {"width_min": "0.4", "width_max": "0.45"},
+}
+
+
+def bad_inputs(tmp: Path) -> dict[str, tuple[Path, str]]:
+    """Every bad input of issue 4: (file, expected message fragment)."""
+    cases: dict[str, tuple[Path, str]] = {}
+    (tmp / "text.mcap").write_text("hello, not a log\n")
+    cases["not_mcap"] = (tmp / "text.mcap", "not an MCAP file")
+    (tmp / "empty.mcap").write_bytes(b"")
+    cases["empty"] = (tmp / "empty.mcap", "empty file")
+    full = raw_log(tmp / "full.mcap", GOOD)
+    data = full.read_bytes()
+    (tmp / "cut.mcap").write_bytes(data[: len(data) - 40])
+    cases["truncated"] = (tmp / "cut.mcap", "truncated file")
+    cases["missing_topic"] = (
+        raw_log(tmp / "topic.mcap", GOOD, topic="/joints"),
+        "missing topic /joint_states",
+    )
+    no_prior = {k: v for k, v in META_OK.items() if k != "prior"}
+    cases["missing_metadata"] = (
+        raw_log(tmp / "meta.mcap", GOOD, metadata=no_prior),
+        "missing metadata record 'prior'",
+    )
+    bad_robot = {**META_OK, "robot": {**META_OK["robot"], "segment_length": "0.15.1"}}
+    cases["malformed_metadata"] = (
+        raw_log(tmp / "robot.mcap", GOOD, metadata=bad_robot),
+        "malformed metadata 'robot'",
+    )
+    bad_prior = {**META_OK, "prior": {"width_min": "0.5", "width_max": "0.4"}}
+    cases["malformed_prior"] = (
+        raw_log(tmp / "prior.mcap", GOOD, metadata=bad_prior),
+        "malformed metadata 'prior'",
+    )
+    cases["wrong_schema"] = (
+        raw_log(tmp / "schema.mcap", GOOD, schema="sensor_msgs/JointState"),
+        "wrong schema on /joint_states",
+    )
+    cases["missing_field"] = (
+        raw_log(tmp / "field.mcap", [*GOOD, {"timestamp": {"sec": 9, "nsec": 0}}]),
+        "does not match schema proprioslam.JointState",
+    )
+    cases["field_lengths"] = (
+        raw_log(tmp / "len.mcap", [*GOOD, js(9, nj=38)]),
+        "has 38 entries but the robot metadata has 39 joints",
+    )
+    cases["non_finite"] = (
+        raw_log(tmp / "nan.mcap", [*GOOD, js(9, value=float("nan"))]),
+        "non-finite value in 'measured'",
+    )
+    cases["backwards"] = (
+        raw_log(tmp / "back.mcap", [*GOOD, js(3)]),
+        "timestamps go backwards",
+    )
+    cases["repeated"] = (raw_log(tmp / "rep.mcap", [*GOOD, js(4)]), "timestamps repeat")
+    cases["no_messages"] = (raw_log(tmp / "none.mcap", []), "has no messages")
+    cases["not_json"] = (raw_log(tmp / "junk.mcap", [*GOOD, b"{nope"]), "is not valid JSON")
+    return cases
