@@ -48,11 +48,8 @@ def test_info_every_bad_input_is_one_line_and_non_zero(tmp_path: Path) -> None:
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, result.stderr)
         assert fragment in lines[0], (name, lines[0])
-        assert (
-            "Traceback" not in result.output
-            and result.exception is None
-            or isinstance(result.exception, SystemExit)
-        )
+        assert "Traceback" not in result.output
+        assert result.exception is None or isinstance(result.exception, SystemExit)
 
 
 def test_info_missing_file(tmp_path: Path) -> None:
