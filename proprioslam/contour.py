@@ -51,7 +51,11 @@ class ContourConfig:
     min_run_joints: int = 1  # a half-wave needs at least this many bent joints
     min_points: int = 3  # fewest control points per curve (peaks, troughs, inflections)
     include_end_halfwaves: bool = False  # the body ends are not bounded by two inflections
-    wall_offset: bool = True  # move apexes outwards by half the segment width (to the wall)
+    apex: str = "spline"  # "corners": outermost footprint corner (the contact point);
+    # "spline": farthest point of the smooth body curve through the joints
+    wall_offset: bool = True  # "spline" only: move the apex outwards by half the segment width
+    centre: str = "inflections"  # centreline through the "inflections" (paper) or through the
+    # "midpoints" of consecutive peak-trough pairs (exact in a straight tube, see module doc)
     spacing_m: float = 0.02  # spacing of the dense polylines
     body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes
 
@@ -65,7 +69,7 @@ class Contours:
     centre: np.ndarray  # centreline, through the inflection points
     peak_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     trough_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    inflection_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    centre_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def curves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The three curves f_cost compares, in its order: peaks, troughs, centreline."""
@@ -120,6 +124,7 @@ def find_sinusoid_features(
     joints = robot.joint_positions(q)  # (n-1, 2), head joint first
     idx = np.arange(robot.n_joints, dtype=float)
     body = CubicSpline(idx, joints, bc_type="natural")  # smooth body curve over joint index
+    corners = robot.segment_corners(q)  # (n, 4, 2) footprints
 
     runs = _bent_runs(q, cfg.dead_band_rad, cfg.min_run_joints)
     # Inflection between consecutive opposite runs: linear zero crossing of q.
@@ -158,10 +163,17 @@ def find_sinusoid_features(
         k = int(np.argmax(signed * sgn))
         if signed[k] * sgn <= 0.0 or k in (0, len(s) - 1):
             continue  # no apex strictly inside the half-wave: not a peak or trough
-        apex = pts[k]
         normal = np.array([-chord[1], chord[0]]) / length * sgn  # outwards, away from chord
-        if cfg.wall_offset:
-            apex = apex + 0.5 * robot.segment_width * normal
+        if cfg.apex == "corners":
+            # The wall touches the outermost footprint corner of the half-wave's segments.
+            seg = np.arange(int(np.floor(lo)), min(int(np.ceil(hi)) + 1, robot.n_segments))
+            cand = corners[seg].reshape(-1, 2)
+            out = (cand - pts[0]) @ normal
+            apex = cand[int(np.argmax(out))]
+        else:
+            apex = pts[k]
+            if cfg.wall_offset:
+                apex = apex + 0.5 * robot.segment_width * normal
         # q > 0 bends left towards the head: apex on the body's right, the trough wall.
         (troughs if sgn > 0 else peaks).append((float(s[k]), apex))
 
@@ -200,20 +212,41 @@ def extract_contours(
     """The three contours of a stable sinusoid pose; raises ContourError if it is not one."""
     cfg = cfg or ContourConfig()
     f = find_sinusoid_features(q, robot, cfg)
-    for name, pts in (
-        ("peaks", f.peak_points),
-        ("troughs", f.trough_points),
-        ("inflection points", f.inflection_points),
-    ):
+    for name, pts in (("peaks", f.peak_points), ("troughs", f.trough_points)):
         if len(pts) < max(2, cfg.min_points):
             raise ContourError(
                 f"posture has {len(pts)} {name}, a stable sinusoid pose needs {cfg.min_points}"
             )
+    if cfg.centre == "inflections":
+        centre_pts = f.inflection_points
+    elif cfg.centre == "midpoints":
+        centre_pts = apex_midpoints(f)
+    else:
+        raise ValueError(f"unknown contour centre {cfg.centre!r}: 'inflections' or 'midpoints'")
+    if len(centre_pts) < max(2, cfg.min_points):
+        raise ContourError(
+            f"posture has {len(centre_pts)} centreline points, needs {cfg.min_points}"
+        )
     return Contours(
         peaks=fit_contour(f.peak_points, cfg.spacing_m),
         troughs=fit_contour(f.trough_points, cfg.spacing_m),
-        centre=fit_contour(f.inflection_points, cfg.spacing_m),
+        centre=fit_contour(centre_pts, cfg.spacing_m),
         peak_points=f.peak_points,
         trough_points=f.trough_points,
-        inflection_points=f.inflection_points,
+        centre_points=centre_pts,
     )
+
+
+def apex_midpoints(f: SinusoidFeatures) -> np.ndarray:
+    """Midpoints of consecutive apexes along the body (a peak and a trough), tail end first.
+
+    A point on one wall and one on the other straddle the centreline: in a straight tube the
+    midpoint is on it exactly, in a bend off by about kappa * spacing^2 / 8.
+    """
+    idx = np.r_[f.peak_index, f.trough_index]
+    pts = np.vstack([f.peak_points, f.trough_points])
+    order = np.argsort(-idx)
+    idx, pts = idx[order], pts[order]
+    is_peak = np.r_[np.ones(len(f.peak_index), bool), np.zeros(len(f.trough_index), bool)][order]
+    pair = is_peak[:-1] != is_peak[1:]  # only mix walls; two apexes on one wall are skipped
+    return (0.5 * (pts[:-1] + pts[1:]))[pair].reshape(-1, 2)

@@ -69,6 +69,8 @@ class MatchConfig:
     # Covariance.
     sigma_floor_m: float = 0.005  # the contours are not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
+    normal_smoothing_m: float = 0.45  # covariance: normals over chords of +-this (0: exact)
+    degenerate_sigma: float = 0.1  # directions the contours fix worse than this keep the guess
     weak_prior_sigma: tuple[float, float, float] = (10.0, 10.0, math.pi)
 
 
@@ -86,6 +88,7 @@ class Match:
     rms_m: float = math.nan
     overlap_m: float = math.nan
     n_evals: int = 0
+    degenerate: int = 0  # directions (eigenvectors) the contours could not see
     guess: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
 
@@ -346,7 +349,28 @@ class _Problem:
         w = np.repeat(lengths / (2.0 * k), k)
         val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
         self._key, self._val = key, val
+        self._aux = (foot_arc, moving, sign, rot, e)
         return val
+
+    def smoothed_jacobian(self, xi: np.ndarray, h: float) -> np.ndarray:
+        """The Jacobian with each foot's normal taken over a chord of +-h along its curve.
+
+        A contour is only as good as its control points: wiggles of a few millimetres (apex
+        placement) would tell the exact Jacobian that a straight tube has structure along
+        its length. Over a chord of +-h those wiggles average out, the walls' real bends stay.
+        """
+        self.evaluate(xi)
+        foot_arc, moving, sign, rot, e = self._aux
+        st, o = self.stack, self.swap
+        total = st.total[o][:, None]
+        plus = st.at(np.minimum(foot_arc + h, total)[o])[o]
+        minus = st.at(np.maximum(foot_arc - h, 0.0)[o])[o]
+        d = plus - minus
+        d = np.where(self.on_b[o][:, None, None], d @ rot.T, d)
+        nrm = np.stack([-d[..., 1], d[..., 0]], -1) / np.hypot(d[..., 0], d[..., 1])[..., None]
+        nrm *= np.where(np.sum(nrm * e, -1) < 0.0, -1.0, 1.0)[..., None]
+        jac = np.stack([nrm[..., 0], nrm[..., 1], _cross(moving, nrm)], -1) * sign[..., None]
+        return jac.reshape(-1, 3)
 
     def cost(self, xi: np.ndarray) -> float:
         """f_cost (the sum of distances of Algorithm 2) at ``xi``."""
@@ -358,9 +382,20 @@ def f_match(front: np.ndarray, back: np.ndarray, k: int = 10) -> float:
     return _Problem([back], [front], k, b_front=True).cost(np.zeros(3))
 
 
-def _front_is_b(guess: np.ndarray) -> bool:
-    """Fig. 7's front curve is the pose further along the travel (head, +x) direction."""
-    return bool(guess[0] >= 0.0)
+def _front_is_b(a: Contours, b: Contours, guess: np.ndarray) -> bool:
+    """Fig. 7's front curve: the one that starts further along the tube (curves run tail to
+    head), judged on the centrelines with b placed at the guess. With no overlap at all, the
+    pose further along its own heading (+x) is in front."""
+    ca = np.asarray(a.centre, dtype=float)
+    cb = transform_points(guess, np.asarray(b.centre, dtype=float))
+    lines = _Polylines([ca, cb])
+    starts = np.stack([cb[:1], ca[:1]])  # b's start on a, a's start on b
+    _, arc, _ = _closest(
+        starts, lines.pts, lines.u, lines.arc, lines.length, np.zeros(2), lines.total
+    )
+    if arc[0, 0] == arc[1, 0]:
+        return bool(guess[0] >= 0.0)
+    return bool(arc[0, 0] > arc[1, 0])
 
 
 def f_cost(a: Contours, b: Contours, rel: np.ndarray, k: int = 10, b_front: bool = True) -> float:
@@ -394,10 +429,11 @@ def _fit_lsq(problem: _Problem, x0: np.ndarray, cfg: MatchConfig) -> np.ndarray:
 
 def _fit_nelder_mead(
     problem: _Problem, a: Contours, b: Contours, x0: np.ndarray, cfg: MatchConfig
-) -> tuple[np.ndarray, int]:
+) -> np.ndarray:
     if cfg.paper_cost:
 
         def fun(x: np.ndarray) -> float:
+            problem.n_evals += 1
             return f_cost_paper(a, b, x, cfg.k, problem.b_front)
     else:
         fun = problem.cost
@@ -413,18 +449,67 @@ def _fit_nelder_mead(
             "maxfev": cfg.nm_max_fev,
         },
     )
-    return res.x, int(res.nfev)
+    return res.x
 
 
-def _covariance(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
-    """Gauss-Newton covariance at the minimum, k-independent, with a weak prior."""
+def _rms(problem: _Problem, xi: np.ndarray) -> float:
+    r = problem.evaluate(xi)[0]
+    return float(np.sqrt(np.mean(r * r)))
+
+
+def _fit(
+    problem: _Problem, a: Contours, b: Contours, guess: np.ndarray, cfg: MatchConfig
+) -> tuple[np.ndarray, float]:
+    """Minimise f_cost from the guess with the configured optimiser; (pose, residual rms)."""
+    if cfg.optimiser == "nelder-mead":
+        xi = _fit_nelder_mead(problem, a, b, guess, cfg)
+        return xi, _rms(problem, xi)
+    xi = _fit_lsq(problem, guess, cfg)
+    rms = _rms(problem, xi)
+    if rms > cfg.max_rms_m:  # multi-start, only when the fit from the guess is bad
+        for off in cfg.restarts:
+            cand = _fit_lsq(problem, guess + np.asarray(off, dtype=float), cfg)
+            rms_c = _rms(problem, cand)
+            if rms_c < rms:
+                xi, rms = cand, rms_c
+            if rms <= cfg.max_rms_m:
+                break
+    return xi, rms
+
+
+def _information(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Gauss-Newton information of the contours at the minimum, independent of k."""
     w = w / cfg.correlation_length_m
     dof = max(float(np.sum(w)) - 3.0, 1.0)
     sigma2 = max(float(np.sum(w * r * r)) / dof, cfg.sigma_floor_m**2)
-    info = (jac * w[:, None]).T @ jac / sigma2
-    info += np.diag(1.0 / np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
-    cov = np.linalg.inv(info)
+    return (jac * w[:, None]).T @ jac / sigma2
+
+
+def _covariance(info: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """The match covariance: contour information plus the weak prior, inverted."""
+    prior = np.diag(1.0 / np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
+    cov = np.linalg.inv(info + prior)
     return 0.5 * (cov + cov.T)
+
+
+def _remap_degenerate(
+    xi: np.ndarray, guess: np.ndarray, info: np.ndarray, cfg: MatchConfig
+) -> tuple[np.ndarray, int]:
+    """Keep the guess along directions the contours cannot see (solution remapping).
+
+    Along a straight tube the fit would wander on millimetre wiggles of the contours; its
+    covariance is huge there anyway, but the reported pose should not move where nothing was
+    measured. The correction is projected on the well-determined eigen-directions.
+    """
+    lam, vec = np.linalg.eigh(info)
+    bad = lam < 1.0 / cfg.degenerate_sigma**2
+    if not np.any(bad):
+        return xi, 0
+    delta = xi - guess
+    delta[2] = float(wrap_angle(delta[2]))
+    vb = vec[:, bad]
+    delta = delta - vb @ (vb.T @ delta)
+    return guess + delta, int(np.count_nonzero(bad))
 
 
 def match_contours(
@@ -433,28 +518,34 @@ def match_contours(
     """Fit the pose of b's contours in a's frame from ``guess``; see ``match_stable_poses``."""
     cfg = cfg or MatchConfig()
     guess = np.asarray(guess, dtype=float).copy()
-    problem = _Problem(a.curves(), b.curves(), cfg.k, _front_is_b(guess))
-    nfev = 0
-    if cfg.optimiser == "lsq":
-        xi = _fit_lsq(problem, guess, cfg)
-        r = problem.evaluate(xi)[0]
-        rms = float(np.sqrt(np.mean(r * r)))
-        if rms > cfg.max_rms_m:
-            for off in cfg.restarts:
-                cand = _fit_lsq(problem, guess + np.asarray(off), cfg)
-                rc = problem.evaluate(cand)[0]
-                rms_c = float(np.sqrt(np.mean(rc * rc)))
-                if rms_c < rms:
-                    xi, rms = cand, rms_c
-                if rms <= cfg.max_rms_m:
-                    break
-    elif cfg.optimiser == "nelder-mead":
-        xi, nfev = _fit_nelder_mead(problem, a, b, guess, cfg)
-    else:
+    if cfg.optimiser not in ("lsq", "nelder-mead"):
         raise ValueError(f"unknown match optimiser {cfg.optimiser!r}: use 'lsq' or 'nelder-mead'")
+    # Fig. 7's front/back roles are judged at the guess; if the fit lands where the roles
+    # swap (a poor guess), fit again with the swapped roles and keep the better fit.
+    b_front = _front_is_b(a, b, guess)
+    problem = _Problem(a.curves(), b.curves(), cfg.k, b_front)
+    xi, rms = _fit(problem, a, b, guess, cfg)
+    n_evals = problem.n_evals
+    if _front_is_b(a, b, xi) != b_front:
+        other = _Problem(a.curves(), b.curves(), cfg.k, not b_front)
+        xi2, rms2 = _fit(other, a, b, xi, cfg)
+        n_evals += other.n_evals
+        if rms2 < rms:
+            problem, xi = other, xi2
     xi = np.array([xi[0], xi[1], float(wrap_angle(xi[2]))])
-    r, jac, w, overlap = problem.evaluate(xi)
-    nfev = max(nfev, problem.n_evals)
+    if np.all(np.isfinite(xi)):
+        info = _information(*_jacobian_at(problem, xi, cfg), cfg)
+        xi, n_degenerate = _remap_degenerate(xi, guess, info, cfg)
+        if n_degenerate:
+            if _front_is_b(a, b, xi) != problem.b_front:  # the remap may swap the roles back
+                problem = _Problem(a.curves(), b.curves(), cfg.k, not problem.b_front)
+            info = _information(*_jacobian_at(problem, xi, cfg), cfg)
+        cov = _covariance(info, cfg)
+    else:
+        n_degenerate, cov = 0, np.diag(np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
+    r, _, _, overlap = (
+        problem.evaluate(xi) if np.all(np.isfinite(xi)) else (np.full(1, np.nan), None, None, 0.0)
+    )
     rms = float(np.sqrt(np.mean(r * r)))
     cost = float(np.sum(np.abs(r)))
     shift = float(np.hypot(*(xi[:2] - guess[:2])))
@@ -475,8 +566,16 @@ def match_contours(
         )
     else:
         accepted, reason = True, "ok"
-    cov = _covariance(r, jac, w, cfg)
-    return xi, cov, cost, accepted, reason, {"rms_m": rms, "overlap_m": overlap, "n_evals": nfev}
+    extra = {"rms_m": rms, "overlap_m": overlap, "n_evals": n_evals, "degenerate": n_degenerate}
+    return xi, cov, cost, accepted, reason, extra
+
+
+def _jacobian_at(problem: _Problem, xi: np.ndarray, cfg: MatchConfig):
+    """Residuals, the Jacobian used for the covariance, and weights at ``xi``."""
+    r, jac, w, _ = problem.evaluate(xi)
+    if cfg.normal_smoothing_m > 0.0:
+        jac = problem.smoothed_jacobian(xi, cfg.normal_smoothing_m)
+    return r, jac, w
 
 
 def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) -> Match:
@@ -498,6 +597,7 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
         rms_m=info["rms_m"],
         overlap_m=info["overlap_m"],
         n_evals=info["n_evals"],
+        degenerate=info["degenerate"],
         guess=guess.copy(),
     )
 
