@@ -227,3 +227,18 @@ def test_bad_inputs_are_metrics_errors() -> None:
         rpe(EST, GT_WORLD, 100.0)
     with pytest.raises(MetricsError, match="time span"):
         evaluate_trajectory(np.array([10.0, 11.0]), EST[:2], np.array([0.0, 1.0]), GT_WORLD[:2])
+
+
+def test_all_pairs_match_a_brute_force_search_also_where_the_robot_stands_still() -> None:
+    rng = np.random.default_rng(8)
+    steps = rng.uniform(0.0, 0.05, (400, 2)) * (rng.uniform(size=(400, 1)) > 0.3)  # pauses
+    xy = np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+    poses = np.column_stack([xy, np.zeros(len(xy))])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    expected = []
+    for i in range(len(cum) - 1):
+        ahead = cum[i:] - cum[i]
+        j = int(np.argmin(np.abs(ahead - 1.0)))
+        if abs(ahead[j] - 1.0) <= 0.1:
+            expected.append((i, i + j))
+    np.testing.assert_array_equal(rpe_pairs(poses, 1.0, all_pairs=True), expected)

@@ -242,24 +242,24 @@ def rpe_pairs(
     xy = _poses(poses, "trajectory")[:, :2]
     steps = np.hypot(*np.diff(xy, axis=0).T) if len(xy) > 1 else np.zeros(0)
     cum = np.concatenate([[0.0], np.cumsum(steps)])
-    pairs: list[tuple[int, int]] = []
     if all_pairs:
-        tol = rel_tol * delta_m
-        for i in range(len(cum) - 1):
-            ahead = cum[i:] - cum[i]
-            j = int(np.argmin(np.abs(ahead - delta_m)))
-            if abs(ahead[j] - delta_m) <= tol:
-                pairs.append((i, i + j))
-    else:
-        ids = []
-        travelled = 0.0
-        for i in range(len(cum)):
-            travelled += 0.0 if i == 0 else steps[i - 1]
-            if travelled >= delta_m:
-                ids.append(i)
-                travelled = 0.0
-        pairs = list(zip(ids, ids[1:], strict=False))
-    return np.array(pairs, dtype=int).reshape(-1, 2)
+        # the path distance is monotonic, so the closest j brackets cum[i] + delta_m
+        i = np.arange(len(cum) - 1)
+        target = cum[i] + delta_m
+        hi = np.clip(np.searchsorted(cum, target), i + 1, len(cum) - 1)
+        # where the robot stood still below the target, take the first sample of the pause
+        lo = np.maximum(np.searchsorted(cum, cum[np.maximum(hi - 1, 0)]), i + 1)
+        j = np.where(np.abs(cum[lo] - target) <= np.abs(cum[hi] - target), lo, hi)
+        keep = np.abs(cum[j] - target) <= rel_tol * delta_m
+        return np.stack([i[keep], j[keep]], axis=1).astype(int).reshape(-1, 2)
+    ids = []
+    travelled = 0.0
+    for k in range(1, len(cum)):  # sample 0 adds no distance
+        travelled += steps[k - 1]
+        if travelled >= delta_m:
+            ids.append(k)
+            travelled = 0.0
+    return np.array(list(zip(ids, ids[1:], strict=False)), dtype=int).reshape(-1, 2)
 
 
 @dataclass(frozen=True)
