@@ -105,9 +105,12 @@ GT_LINE = np.column_stack([np.arange(7) * 0.5, np.zeros(7), np.zeros(7)])
 
 
 def test_rpe_pairs_follow_evo() -> None:
-    # consecutive: an index each time 1 m has been travelled since the last (first at 1 m)
-    np.testing.assert_array_equal(rpe_pairs(GT_LINE, 1.0), [[2, 4], [4, 6]])
-    np.testing.assert_array_equal(rpe_pairs(GT_LINE, 0.5), [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])
+    # consecutive: sample 0, then an index each time 1 m has been travelled since the last
+    np.testing.assert_array_equal(rpe_pairs(GT_LINE, 1.0), [[0, 2], [2, 4], [4, 6]])
+    np.testing.assert_array_equal(rpe_pairs(GT_LINE, 1.2), [[0, 3], [3, 6]])
+    np.testing.assert_array_equal(
+        rpe_pairs(GT_LINE, 0.5), [[0, 1], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6]]
+    )
     np.testing.assert_array_equal(
         rpe_pairs(GT_LINE, 1.0, all_pairs=True), [[0, 2], [1, 3], [2, 4], [3, 5], [4, 6]]
     )
@@ -119,17 +122,17 @@ def test_rpe_translation_and_rotation_by_hand() -> None:
     est = GT_LINE.copy()
     est[6] = [3.0, 0.2, 0.1]  # the last metre drifted 0.2 m sideways and turned 0.1 rad
     res = rpe(est, GT_LINE, 1.0)
-    np.testing.assert_allclose(res.translation, [0.0, 0.2], atol=1e-12)
-    np.testing.assert_allclose(res.rotation, [0.0, 0.1], atol=1e-12)
-    assert res.translation_rmse_m == pytest.approx(math.sqrt(0.04 / 2))
-    assert res.rotation_rmse_rad == pytest.approx(math.sqrt(0.01 / 2))
+    np.testing.assert_allclose(res.translation, [0.0, 0.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(res.rotation, [0.0, 0.0, 0.1], atol=1e-12)
+    assert res.translation_rmse_m == pytest.approx(math.sqrt(0.04 / 3))
+    assert res.rotation_rmse_rad == pytest.approx(math.sqrt(0.01 / 3))
     assert res.translation_rmse_per_m == pytest.approx(res.translation_rmse_m)
 
     est = GT_LINE.copy()
     est[4, 2] = 0.1  # a heading error at 2 m: both pairs see it, in opposite ways
     res = rpe(est, GT_LINE, 1.0)
-    np.testing.assert_allclose(res.rotation, [0.1, 0.1], atol=1e-12)
-    np.testing.assert_allclose(res.translation, [0.0, 2 * math.sin(0.05)], atol=1e-12)
+    np.testing.assert_allclose(res.rotation, [0.0, 0.1, 0.1], atol=1e-12)
+    np.testing.assert_allclose(res.translation, [0.0, 0.0, 2 * math.sin(0.05)], atol=1e-12)
     # over 2 m, consecutive pairs need 4 m of path; all pairs gives (0,4) (1,5) (2,6), and
     # only (0, 4) ends on the turned pose
     res2 = rpe(est, GT_LINE, 2.0, all_pairs=True)
@@ -143,12 +146,15 @@ def test_rpe_pairs_come_from_the_reference_unless_asked() -> None:
     est = GT_LINE.copy()
     est[:, 0] *= 0.5  # a stalling odometry: half the distance, 1.5 m in all
     res = rpe(est, GT_LINE, 1.0)
-    np.testing.assert_array_equal(res.pairs, [[2, 4], [4, 6]])
-    np.testing.assert_allclose(res.translation, [0.5, 0.5], atol=1e-12)
-    # evo's default picks pairs on the estimate, whose 1.5 m path holds no two 1 m marks
+    np.testing.assert_array_equal(res.pairs, [[0, 2], [2, 4], [4, 6]])
+    np.testing.assert_allclose(res.translation, [0.5, 0.5, 0.5], atol=1e-12)
+    # evo's default picks pairs on the estimate: its 1.5 m path holds one 1 m pair, (0, 4),
+    # which hides that the odometry lost half the distance over the last metre of truth
+    est_pairs = rpe(est, GT_LINE, 1.0, pairs_from="estimate")
+    np.testing.assert_array_equal(est_pairs.pairs, [[0, 4]])
+    np.testing.assert_allclose(est_pairs.translation, [1.0], atol=1e-12)
     with pytest.raises(MetricsError, match="too short"):
-        rpe(est, GT_LINE, 1.0, pairs_from="estimate")
-    assert len(rpe(est, GT_LINE, 0.5, pairs_from="estimate").pairs) == 2
+        rpe(est, GT_LINE, 2.0, pairs_from="estimate")
 
 
 @pytest.mark.parametrize("seed", [0, 1])

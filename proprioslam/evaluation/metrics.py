@@ -231,9 +231,9 @@ def rpe_pairs(
 ) -> np.ndarray:
     """Index pairs ``(i, j)`` a travelled distance ``delta_m`` apart (evo's filter_pairs_by_path).
 
-    Consecutive mode (evo's default): walk the path, emit an index each time the distance
-    travelled since the last emitted one reaches ``delta_m`` (the first index is the first
-    crossing, not sample 0, exactly as evo), and pair neighbouring indices. ``all_pairs``:
+    Consecutive mode (evo's default): start at sample 0, walk the path, emit an index each
+    time the distance travelled since the last emitted one reaches ``delta_m``, and pair
+    neighbouring indices (as evo 1.38; evo before 2024 did not start at 0). ``all_pairs``:
     for every ``i`` the ``j`` whose path distance from ``i`` is closest to ``delta_m``, kept if
     within ``rel_tol * delta_m``.
     """
@@ -252,7 +252,7 @@ def rpe_pairs(
         j = np.where(np.abs(cum[lo] - target) <= np.abs(cum[hi] - target), lo, hi)
         keep = np.abs(cum[j] - target) <= rel_tol * delta_m
         return np.stack([i[keep], j[keep]], axis=1).astype(int).reshape(-1, 2)
-    ids = []
+    ids = [0]
     travelled = 0.0
     for k in range(1, len(cum)):  # sample 0 adds no distance
         travelled += steps[k - 1]
