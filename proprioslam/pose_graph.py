@@ -219,7 +219,7 @@ class PoseGraph:
                 raise PoseGraphError(
                     f"unknown robust kernel {robust!r}; choose one of {', '.join(ROBUST_KERNELS)}"
                 )
-            if not (math.isfinite(robust_k) and robust_k > 0):
+            if not (isinstance(robust_k, int | float) and math.isfinite(robust_k) and robust_k > 0):
                 raise PoseGraphError(f"robust_k must be a positive number, got {robust_k!r}")
             kernel = _KERNELS[name](float(robust_k))
             model = gtsam.noiseModel.Robust.Create(kernel, base)
@@ -272,10 +272,11 @@ class PoseGraph:
 
         ``"lm"``: batch Levenberg-Marquardt from the initial guesses. ``"isam2"``: the
         incremental smoother; factors and poses added since its last call are fed in, then it
-        is iterated (relinearising everything) until the largest update is below
-        ``tolerance``, so on the same graph it converges to the same answer as batch.
-        ``tolerance`` is LM's relative and absolute error decrease to stop at, and iSAM2's
-        largest update step (tangent units) to stop at.
+        is iterated (relinearising everything) until the graph error changes by less than a
+        relative ``tolerance`` or no pose moves by ``tolerance``, so on the same graph it
+        converges to the same answer as batch. If Cholesky fails on a badly conditioned graph,
+        iSAM2 restarts with QR. ``self.converged`` is False when ``max_iterations`` ran out
+        (LM on long, strongly nonlinear chains: see bench/results/pose_graph.json).
         """
         self._validate()
         try:

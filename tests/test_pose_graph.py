@@ -377,3 +377,22 @@ def test_running_out_of_iterations_is_reported() -> None:
     assert not graph.converged and graph.iterations == 1
     graph.optimise("lm")
     assert graph.converged and graph.iterations > 1
+
+
+def test_isam2_restarts_with_qr_when_cholesky_gives_up(monkeypatch) -> None:
+    # the 5000-node "hard" bench chain makes iSAM2's Cholesky throw; simulate that here
+    n = 25
+    _, _, graph, _ = chain(n, seed=12)
+    lm = as_array(graph.optimise("lm"), n)
+    real = PoseGraph._run_isam2
+
+    def cholesky_fails(self, max_iterations, tolerance):
+        if self._isam_factorization == "CHOLESKY":
+            real(self, max_iterations, tolerance)  # feeds part of the state, then "fails"
+            raise RuntimeError("\nIndeterminate linear system detected")
+        return real(self, max_iterations, tolerance)
+
+    monkeypatch.setattr(PoseGraph, "_run_isam2", cholesky_fails)
+    isam = as_array(graph.optimise("isam2"), n)
+    assert graph._isam_factorization == "QR" and graph.converged
+    np.testing.assert_allclose(isam, lm, atol=1e-6)
