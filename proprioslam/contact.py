@@ -4,10 +4,14 @@ The idea of the grasping work the paper cites: a joint whose servo cannot reach 
 angle is being resisted by the environment. In a tube the concertina posture is wider than the
 tube, so the walls flatten the bends: at a wall contact the joint bends *less* than commanded,
 in the commanded direction (the resisted side of the curve), and the wall touches the *outer*
-side of that bend. Over-bent joints (pushed further than commanded) are not wall contacts of
-that bend, and joints that are moving are not evidence at all: only anchored joints (the motion
-model's active reference points, mask at 1 and locally still) are used, as the paper requires
-("so long as we properly anchor during contact detection").
+side of that bend. Measured on a pybullet run (4 m tube, 1967 samples): anchored bending
+joints whose outer side touches a wall (< 1 cm) fall short by 25-35 deg (quartiles), all the
+others by -0.5 to 0 deg, so a 5 deg threshold separates them cleanly.
+
+Over-bent joints (pushed further than commanded) are not wall contacts of that bend, and
+joints that are moving are not evidence at all: only anchored joints (the motion model's
+active reference points, mask at 1 and locally still) are used, as the paper requires ("so
+long as we properly anchor during contact detection").
 
 A contact point is placed on the outer side of the bend at the joint: the joint position plus
 half a segment width along the outward bisector of the two adjacent segments. Like the
@@ -47,7 +51,9 @@ class ContactConfig:
     error_threshold_rad: float = math.radians(5.0)  # resisted if commanded bend exceeds the
     #                                                 measured bend by more than this
     min_command_rad: float = math.radians(10.0)  # only joints commanded to bend this much
-    apex_only: bool = True  # keep only the most bent joint of each same-direction bend
+    apex_only: bool = False  # keep only the most bent joint of each same-direction bend
+    #   (for robots whose whole wave is squeezed; in the pybullet snake only the touching
+    #   joints fall short, often not the most bent one, and apex_only cut recall to ~0.1)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.interval_s) and self.interval_s > 0):

@@ -78,20 +78,28 @@ def _straight_tube_case(n_obs: int = 40):
 
 
 def _resist_all_bends(measured: np.ndarray, amount: float = 0.15) -> np.ndarray:
-    """Every bending joint short of its command, as when the tube squeezes the whole wave."""
+    """Every bending joint short of its command, as if the tube squeezed the whole wave."""
     cmd = measured.copy()
     bent = np.abs(measured) > math.radians(5)
     cmd[bent] += np.sign(measured[bent]) * amount
     return cmd
 
 
-def test_apex_contacts_lie_exactly_on_the_walls():
+def _resist(measured: np.ndarray, joints, amount: float = 0.5) -> np.ndarray:
+    """Only the given joints short of their command (what the pybullet snake shows: the
+    joints whose outer side touches a wall fall 25-35 deg short, the others track)."""
+    cmd = measured.copy()
+    cmd[:, joints] += np.sign(measured[:, joints]) * amount
+    return cmd
+
+
+def test_contacts_lie_exactly_on_the_walls():
     t, measured, poses, (y_lo, y_hi), apex = _straight_tube_case()
     nodes = np.arange(0, t.size, 8)
     cfg = ContactConfig(interval_s=0.5)
     active = np.ones_like(measured, dtype=bool)
-    c = detect_contacts(t, measured, _resist_all_bends(measured), active, poses, nodes, ROBOT, cfg)
-    assert len(c) == t.size * len(apex)  # every apex, at every observation
+    c = detect_contacts(t, measured, _resist(measured, apex), active, poses, nodes, ROBOT, cfg)
+    assert len(c) == t.size * len(apex)  # every touching joint, at every observation
     assert set(c.joint.tolist()) == set(apex)
     w = place_contacts(c, poses[nodes])
     dist = np.minimum(np.abs(w[:, 1] - y_lo), np.abs(w[:, 1] - y_hi))
@@ -102,21 +110,27 @@ def test_apex_contacts_lie_exactly_on_the_walls():
     assert np.all(np.abs(w[~left_bend, 1] - y_hi) < 1e-9)
 
 
-def test_without_the_apex_rule_the_other_squeezed_joints_miss_the_wall():
-    t, measured, poses, (y_lo, y_hi), _ = _straight_tube_case(n_obs=4)
+def test_apex_rule_recovers_the_walls_when_the_whole_wave_is_squeezed():
+    t, measured, poses, (y_lo, y_hi), apex = _straight_tube_case(n_obs=4)
     nodes = np.array([0])
-    cfg = ContactConfig(interval_s=0.5, apex_only=False)
     active = np.ones_like(measured, dtype=bool)
-    c = detect_contacts(t, measured, _resist_all_bends(measured), active, poses, nodes, ROBOT, cfg)
-    w = place_contacts(c, poses[nodes])
-    dist = np.minimum(np.abs(w[:, 1] - y_lo), np.abs(w[:, 1] - y_hi))
-    assert np.mean(dist > 0.05) > 0.5
+    cmd = _resist_all_bends(measured)
+    dists = {}
+    for on in (False, True):
+        cfg = ContactConfig(interval_s=0.5, apex_only=on)
+        c = detect_contacts(t, measured, cmd, active, poses, nodes, ROBOT, cfg)
+        w = place_contacts(c, poses[nodes])
+        dists[on] = np.minimum(np.abs(w[:, 1] - y_lo), np.abs(w[:, 1] - y_hi))
+        if on:
+            assert set(c.joint.tolist()) == set(apex)
+    assert np.mean(dists[False] > 0.05) > 0.5
+    assert dists[True].max() < 1e-9
 
 
 def test_only_anchored_resisted_joints_in_the_commanded_direction_count():
     q = 0.8 * BASE
     measured = q[None, :]
-    cfg = ContactConfig(apex_only=False)
+    cfg = ContactConfig()
     on = np.ones_like(measured, dtype=bool)
     resisted = resisted_joints(measured, _resist_all_bends(measured), on, cfg)
     bent = np.abs(q) >= cfg.min_command_rad
@@ -153,10 +167,14 @@ def test_curved_tube_contacts_are_precise_and_replaced_rigidly(curved):
     run = curved
     nodes = np.arange(0, run.t.size, 10)
     active = np.ones_like(run.measured, dtype=bool)
+    # the joints that touch: the most bent joint of each bend (where the curve peaks)
+    a = np.abs(run.measured)
+    touching = np.zeros_like(active)
+    touching[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] >= a[:, 2:]) & (a[:, 1:-1] > 0.3)
+    cmd = run.measured + touching * np.sign(run.measured) * 0.5
     cfg = ContactConfig(interval_s=0.1)
-    c = detect_contacts(
-        run.t, run.measured, _resist_all_bends(run.measured), active, run.poses, nodes, ROBOT, cfg
-    )
+    c = detect_contacts(run.t, run.measured, cmd, active, run.poses, nodes, ROBOT, cfg)
+    assert len(c) == touching.sum()
     w = place_contacts(c, run.poses[nodes])
     walls = shapely.MultiLineString([run.left, run.right])
     d = shapely.distance(walls, shapely.points(w))
