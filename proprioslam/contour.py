@@ -200,10 +200,11 @@ def fit_contour(points: np.ndarray, spacing: float) -> np.ndarray:
         raise ContourError("contour control points coincide")
     u = np.concatenate([[0.0], np.cumsum(steps)])
     n = max(2, int(np.ceil(u[-1] / spacing)) + 1)
-    uu = np.linspace(0.0, u[-1], n)
+    uu = np.union1d(np.linspace(0.0, u[-1], n), u)  # the polyline passes the control points
     if len(points) == 2:
         return points[0] + (points[1] - points[0]) * (uu / u[-1])[:, None]
-    return CubicSpline(u, points, bc_type="natural")(uu)
+    bc = "natural" if len(points) < 4 else "not-a-knot"  # not-a-knot: no forced straight ends
+    return CubicSpline(u, points, bc_type=bc)(uu)
 
 
 def extract_contours(
