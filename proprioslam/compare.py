@@ -387,7 +387,7 @@ def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
             for wall in gt.walls:
                 ax_t.plot(wall[:, 0], wall[:, 1], color="0.6", lw=0.8)
                 ax_m.plot(wall[:, 0], wall[:, 1], color="0.3", lw=0.8)
-            ax_t.plot(gt.poses[:, 0], gt.poses[:, 1], color="k", lw=1.5, label="ground truth")
+            ax_t.plot(gt.poses[:, 0], gt.poses[:, 1], "k--", lw=0.9, zorder=3, label="ground truth")
         if run.trajectory_raw is not None:
             p = run.trajectory_raw
             ax_t.plot(p[:, 0], p[:, 1], color="tab:red", lw=1.0, label="raw")
@@ -441,6 +441,7 @@ def save_figure(fig: Any, out: str | Path, dpi: int = 110) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             fig.savefig(fh, format="png", dpi=dpi)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone to read
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -107,12 +107,11 @@ def record_and_map(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     A complete `run.mcap` (the recorder renames it into place on close) is reused, so a sweep
     interrupted while mapping does not simulate again.
     """
-    from sim.recorder import record
-
     from proprioslam.pipeline import run as map_run
     from proprioslam.pipeline import write_outputs
     from proprioslam.robot import RobotModel
     from sim.gait import GaitConfig
+    from sim.recorder import record
     from sim.tube import TubeConfig
     from sim.world import SimConfig
 
@@ -123,14 +122,20 @@ def record_and_map(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
     log = run_dir / "run.mcap"
     sim_info: dict[str, Any] = {}
     if not log.is_file():
-        result = record(
+        _, result = record(
             log,
-            tube=TubeConfig(**tube_kw),
-            robot=RobotModel(**robot_kw),
-            gait=GaitConfig(),
-            sim=SimConfig(seed=spec.seed),
+            TubeConfig(**tube_kw),
+            RobotModel(**robot_kw),
+            GaitConfig(),
+            SimConfig(seed=spec.seed),
+            force=True,  # a leftover NAME.partial from an interrupted sweep is replaced
+            command_line=["proprioslam", "sweep", f"({spec.name})"],
         )
-        sim_info = {f"sim_{k}": v for k, v in result.to_dict().items() if not isinstance(v, list)}
+        sim_info = {
+            k if k.startswith("sim_") else f"sim_{k}": v
+            for k, v in result.to_dict().items()
+            if not isinstance(v, list)
+        }
         _write_json(run_dir / "sim.json", sim_info)
     elif (run_dir / "sim.json").is_file():
         sim_info = json.loads((run_dir / "sim.json").read_text())
@@ -151,6 +156,7 @@ def _atomic_write(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

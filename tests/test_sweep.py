@@ -81,6 +81,7 @@ def test_sweep_runs_every_spec_in_workers_and_writes_csv_and_plot(tmp_path: Path
     assert rows[-1]["termination_error_optimised_m"] == pytest.approx(0.3)
     png = tmp_path / "fig10_wall-friction.png"
     assert png.read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "results.csv").stat().st_mode & 0o044 == 0o044  # readable by all
     leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert leftovers == []
 
