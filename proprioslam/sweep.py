@@ -89,7 +89,7 @@ def parse_values(text: str) -> list[float]:
 def make_grid(
     parameter: str, values: Sequence[float], seeds: Iterable[int], length: float
 ) -> list[RunSpec]:
-    """Every (value, seed) pair, value-major so early results cover every seed of a value."""
+    """Every (value, seed) pair, tube-major: an interrupted sweep has every value on some tubes."""
     if parameter not in PARAMETERS:
         raise SweepError(f"unknown parameter {parameter!r} (choose from {', '.join(PARAMETERS)})")
     if not (math.isfinite(length) and length > 0):
@@ -97,7 +97,7 @@ def make_grid(
     seeds = list(seeds)
     if not seeds:
         raise SweepError("--tubes must be at least 1")
-    return [RunSpec(parameter, float(v), int(s), float(length)) for v in values for s in seeds]
+    return [RunSpec(parameter, float(v), int(s), float(length)) for s in seeds for v in values]
 
 
 # ---------------------------------------------------------------------------- one run

@@ -49,9 +49,9 @@ def test_parse_values() -> None:
             sweep.parse_values(bad)
 
 
-def test_grid_is_value_major_and_names_are_unique() -> None:
+def test_grid_is_tube_major_and_names_are_unique() -> None:
     specs = sweep.make_grid("wall-friction", [0.1, 0.3], range(3), 20.0)
-    assert [(s.value, s.seed) for s in specs][:4] == [(0.1, 0), (0.1, 1), (0.1, 2), (0.3, 0)]
+    assert [(s.value, s.seed) for s in specs][:4] == [(0.1, 0), (0.3, 0), (0.1, 1), (0.3, 1)]
     assert len({s.name for s in specs}) == 6
     assert specs[0].name == "wall-friction_0.1_L20_seed0"
     with pytest.raises(SweepError, match="unknown parameter"):
@@ -73,7 +73,7 @@ def test_sweep_runs_every_spec_in_workers_and_writes_csv_and_plot(tmp_path: Path
     header = list(table[0])
     assert header[:6] == list(sweep.LEAD_COLUMNS)
     assert header[6:8] == ["termination_error_raw_m", "termination_error_optimised_m"]
-    last = table[-1]  # value 1.0, seed 2
+    last = table[-1]  # value 1.0, seed 2 (tube-major order)
     assert float(last["termination_error_raw_m"]) == pytest.approx(3.0)
     assert float(last["timing_s"]) == pytest.approx(0.75)
     assert last["warnings (count)"] == "2" and last["status"] == "ok"

@@ -25,8 +25,8 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
         rows = list(csv.DictReader(fh))
     assert [(float(r["value"]), int(r["seed"])) for r in rows] == [
         (0.3, 0),
-        (0.3, 1),
         (0.9, 0),
+        (0.3, 1),
         (0.9, 1),
     ]
     assert all(r["status"] == "ok" for r in rows), [r["status"] for r in rows]
@@ -39,8 +39,8 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
         assert (run_dir / "run.mcap").is_file() and (run_dir / "map" / "report.json").is_file()
     assert (out / "fig10_wall-friction.png").stat().st_size > 10_000
     # Different tubes must give different runs (the seed reaches the tube generator).
-    assert rows[0]["n_samples"] != rows[1]["n_samples"] or (
-        rows[0]["termination_error_raw_m"] != rows[1]["termination_error_raw_m"]
+    assert rows[0]["n_samples"] != rows[2]["n_samples"] or (
+        rows[0]["termination_error_raw_m"] != rows[2]["termination_error_raw_m"]
     )
     # Resume: nothing is simulated again, the table is unchanged.
     start = time.perf_counter()
