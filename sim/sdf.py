@@ -48,9 +48,20 @@ def cell_node_offsets() -> np.ndarray:
 
 
 def sdf_bytes(
-    tube: Tube, *, cell: float = 0.05, band: float = 0.12, z_half: float = 0.2, pad: float = 0.6
+    tube: Tube,
+    *,
+    cell: float = 0.05,
+    band: float = 0.12,
+    z_range: tuple[float, float] = (-0.2, 0.0),
+    pad: float = 0.6,
 ) -> bytes:
     """Serialise the tube's field; only cells whose values come within ``band`` of 0 are kept.
+
+    ``z_range`` is the field's height span in the tube frame. The snake moves in the plane
+    z = 0 and Bullet tests a box's 8 corners against the field; ending the domain at z = 0
+    keeps only the 4 lower corners (the upper ones fall outside and make no contact). In a
+    planar problem the upper contacts duplicate the lower ones; dropping them halves the
+    contact constraints, which dominate the step time.
 
     ``pad`` extends the domain past the bounding box and past both tube ends (the walls
     continue straight there), so a snake poking out of the canal's back still meets walls.
@@ -60,9 +71,9 @@ def sdf_bytes(
     hi = walls.max(axis=0) + pad
     res = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
     hi = lo + res * cell
-    dom_min = np.array([lo[0], lo[1], -z_half])
-    dom_max = np.array([hi[0], hi[1], z_half])
-    cell_size = np.array([cell, cell, 2 * z_half])
+    dom_min = np.array([lo[0], lo[1], z_range[0]])
+    dom_max = np.array([hi[0], hi[1], z_range[1]])
+    cell_size = np.array([cell, cell, z_range[1] - z_range[0]])
     resolution = np.array([res[0], res[1], 1])
 
     # Candidate cells: those whose centre is near a wall (centre value within band + half diag).

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Tube", "TubeConfig", "generate_tube", "paper_width", "distance_to_polyline"]
+__all__ = ["Tube", "TubeConfig", "arc_tube", "generate_tube", "paper_width", "distance_to_polyline"]
 
 _DS = 0.02  # centreline sample spacing (m); walls are linear between samples (error < 0.1 mm)
 
@@ -237,6 +237,23 @@ def generate_tube(cfg: TubeConfig) -> Tube:
     o_left = 0.5 * mid + ramp * (0.5 * slow + bump_l)
     o_right = 0.5 * mid + ramp * (0.5 * slow + bump_r)
     return Tube(cfg, s, centre, heading, o_left, o_right)
+
+
+def arc_tube(length: float, radius: float, width: float, cfg: TubeConfig | None = None) -> Tube:
+    """A constant-width, smooth tube of ``length`` (m) along one arc of ``radius`` (m), turning
+    left from the origin along +x; ``radius = inf`` gives a straight tube. The physics tests'
+    world. Friction comes from ``cfg`` (its geometry fields are not used)."""
+    cfg = cfg or TubeConfig()
+    n = int(round(length / _DS)) + 1
+    s = np.linspace(0.0, length, n)
+    if math.isfinite(radius):
+        heading = s / radius
+        centre = np.stack([radius * np.sin(heading), radius * (1.0 - np.cos(heading))], axis=-1)
+    else:
+        heading = np.zeros_like(s)
+        centre = np.stack([s, np.zeros_like(s)], axis=-1)
+    half = np.full_like(s, 0.5 * width)
+    return Tube(cfg, s, centre, heading, half, half.copy())
 
 
 def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:

@@ -33,7 +33,15 @@ from sim.sdf import write_tube_sdf, write_tube_urdf
 from sim.snake import SnakeHandles, segment_mass, snake_urdf
 from sim.tube import Tube, TubeConfig, generate_tube
 
-__all__ = ["Sample", "SimConfig", "SimResult", "simulate", "import_pybullet"]
+__all__ = [
+    "Sample",
+    "SimConfig",
+    "SimResult",
+    "anchor_slip",
+    "import_pybullet",
+    "simulate",
+    "simulate_tube",
+]
 
 _G = 9.81
 _V_REG = 0.005  # m/s: below this the floor friction force is proportional to speed
@@ -150,7 +158,9 @@ def sim_metadata(sim: SimConfig) -> dict:
 class _World:
     """A built world: pybullet client, tube, snake; freed by `close`."""
 
-    def __init__(self, tube: Tube, robot: RobotModel, sim: SimConfig, workdir: Path) -> None:
+    def __init__(
+        self, tube: Tube, robot: RobotModel, sim: SimConfig, workdir: Path, tail_s: float = 0.3
+    ) -> None:
         self.p = p = import_pybullet()
         self.tube, self.robot, self.sim = tube, robot, sim
         self.client = c = p.connect(p.DIRECT)
@@ -175,12 +185,13 @@ class _World:
             restitution=0.0,
             physicsClientId=c,
         )
-        # Lay the snake straight along the canal: its tail 0.3 m from the canal's back.
-        n, m, seg = robot.n_segments, robot.middle, robot.segment_length
-        s_mid = 0.3 + (n - m - 0.5) * seg
-        xy = np.array([np.interp(s_mid, tube.s, tube.centreline[:, k]) for k in (0, 1)])
-        th = float(np.interp(s_mid, tube.s, tube.heading))
-        self.snake = h = SnakeHandles.load(p, c, robot, snake_path, (xy[0], xy[1], th))
+        # Lay the snake along the centreline (straight in the canal), tail end at tail_s.
+        self.q_start = self._lay_along_centreline(tail_s)
+        m = robot.middle
+        base = self._segment_chords[m]
+        self.snake = h = SnakeHandles.load(p, c, robot, snake_path, tuple(base))
+        for j, qq in zip(h.joints, (h.sign * self.q_start).tolist(), strict=True):
+            p.resetJointState(h.body, j, qq, physicsClientId=c)
         for link in h.segments:
             p.changeDynamics(
                 h.body,
@@ -194,6 +205,20 @@ class _World:
         p.changeDynamics(h.body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         self.floor_force = tube.config.floor_friction * segment_mass(robot) * _G
         self.steps = 0
+
+    def _lay_along_centreline(self, tail_s: float) -> np.ndarray:
+        """Joint angles that put every joint on the centreline; segment chords kept for the base."""
+        tube, robot = self.tube, self.robot
+        n, seg = robot.n_segments, robot.segment_length
+        # Joint positions: back edge of the tail at tail_s, then one segment length apart.
+        s_edges = tail_s + seg * np.arange(n + 1)[::-1]  # edge k: front of segment k (k = 0..n)
+        edges = np.stack([np.interp(s_edges, tube.s, tube.centreline[:, k]) for k in (0, 1)], -1)
+        front, back = edges[:-1], edges[1:]
+        heading = np.arctan2(front[:, 1] - back[:, 1], front[:, 0] - back[:, 0])
+        centre = 0.5 * (front + back)
+        self._segment_chords = np.concatenate([centre, heading[:, None]], axis=-1)
+        q = heading[:-1] - heading[1:]
+        return (q + np.pi) % (2 * np.pi) - np.pi
 
     def close(self) -> None:
         self.p.disconnect(physicsClientId=self.client)
@@ -293,9 +318,28 @@ def simulate(
 ) -> SimResult:
     """Run the snake through the tube until the head reaches the end, a limit, or a stall."""
     wall0 = _time.perf_counter()
-    world_tube = generate_tube(tube)
+    return simulate_tube(
+        generate_tube(tube), robot, gait, sim, on_sample, on_start, stop, wall0=wall0
+    )
+
+
+def simulate_tube(
+    tube: Tube,
+    robot: RobotModel,
+    gait: GaitConfig,
+    sim: SimConfig,
+    on_sample: Callable[[Sample], None],
+    on_start: Callable[[Tube], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    *,
+    tail_s: float = 0.3,
+    wall0: float | None = None,
+) -> SimResult:
+    """`simulate` for a given `Tube` (e.g. `sim.tube.arc_tube` in physics tests); the snake's
+    tail starts ``tail_s`` metres along the centreline."""
+    wall0 = _time.perf_counter() if wall0 is None else wall0
     with tempfile.TemporaryDirectory(prefix="proprioslam-sim-") as tmp:
-        world = _World(world_tube, robot, sim, Path(tmp))
+        world = _World(tube, robot, sim, Path(tmp), tail_s=tail_s)
         try:
             return _run(world, gait, on_sample, on_start, stop, wall0)
         finally:
@@ -313,10 +357,12 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
     shape0, _ = commanded_angles(gait, n, 0.0)
     n_ramp = int(round(sim.ramp_time / period))
     n_hold = int(round(sim.hold_time / period))
-    prev = np.zeros(robot.n_joints)
+    q_start = world.q_start
+    prev = q_start
     for k in range(n_ramp + n_hold):
         u = min(1.0, (k + 1) / max(n_ramp, 1))
-        target = shape0 * (u * u * (3.0 - 2.0 * u))
+        w = u * u * (3.0 - 2.0 * u)
+        target = (1.0 - w) * q_start + w * shape0
         world.set_targets(prev, target, period)
         world.step(k_step)
         prev = target
@@ -376,3 +422,36 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
         physics_steps=world.steps,
         cycle_progress_m=cycle_progress,
     )
+
+
+def anchor_slip(
+    t: np.ndarray,
+    mask: np.ndarray,
+    segment_poses: np.ndarray,
+    *,
+    min_duration: float = 1.0,
+    settle: float = 0.25,
+) -> np.ndarray:
+    """Ground-truth creep of anchored segments: one world displacement (m) per anchored spell.
+
+    A segment is anchored while every joint next to it has mask 1 (its posture is held). Each
+    spell of at least ``min_duration`` s gives the distance its centre moved from ``settle`` s
+    after the spell began to the spell's end; a spell spans about one gait cycle, so this is
+    the paper's anchor slip per cycle. ``t`` (N,), ``mask`` (N, n-1), ``segment_poses`` (N, n, 3).
+    """
+    t = np.asarray(t, dtype=float)
+    held = np.asarray(mask) >= 1.0 - 1e-12
+    n = segment_poses.shape[1]
+    out: list[float] = []
+    for i in range(n):
+        joints = [j for j in (i - 1, i) if 0 <= j < n - 1]
+        still = np.all(held[:, joints], axis=1)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):  # spell = samples a..b-1
+            if t[b - 1] - t[a] < min_duration:
+                continue
+            a2 = int(np.searchsorted(t, t[a] + settle))
+            out.append(
+                float(np.linalg.norm(segment_poses[b - 1, i, :2] - segment_poses[a2, i, :2]))
+            )
+    return np.array(out)
