@@ -80,11 +80,13 @@ POSITION_DECIMALS = 5
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_METADATA, _OP_DATA_END = 0x0C, 0x0F
+_OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 0x07, 0x0C, 0x0F
 _REC_HEAD = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<HIQQ")
 _MSG_FULL = struct.Struct("<BQHIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQII")
+_INDEX_HEAD = struct.Struct("<HI")
+_U64 = struct.Struct("<Q")
 _NS = 1_000_000_000
 
 
@@ -373,7 +375,7 @@ def _strict_values(block: np.ndarray, decimals: int) -> np.ndarray:
     correctly rounded: it equals float() of the printed text.
     """
     m, k, width = block.shape
-    raw = np.ascontiguousarray(block[..., 1:]).reshape(m * k, width - 1).astype(np.float64)
+    raw = block[..., 1:].astype(np.float64).reshape(m * k, width - 1)  # one strided copy
     powers = np.concatenate([[10.0**decimals, 0.0], 10.0 ** np.arange(decimals - 1, -1, -1)])
     value = raw @ powers - 48.0 * powers.sum()
     value /= 10.0**decimals
@@ -631,6 +633,7 @@ class RunWriter:
         }
         msg = {"deletions": [], "entities": [entity]}
         self._add(TOPIC_GT_WALLS, ns, json.dumps(msg, separators=(",", ":")).encode())
+        self._mcap.flush()  # a chunk of its own: ground truth stays apart from joint states
 
     def write_sample(
         self,
@@ -733,21 +736,21 @@ class RunWriter:
         return out
 
     def _write_buffers(self) -> None:
-        """Format the buffered samples and add them to the MCAP writer in time order."""
-        js = self._joint_state_messages() if self._js_buf else []
-        gt = self._poses_messages() if self._gt_buf else []
-        g = 0
-        for (ns, _), data in zip(self._js_buf, js, strict=True):
-            while g < len(gt) and self._gt_buf[g][0] < ns:
-                self._add(TOPIC_GT_SEGMENTS, self._gt_buf[g][0], gt[g])
-                g += 1
-            self._add(TOPIC_JOINT_STATES, ns, data)
-            while g < len(gt) and self._gt_buf[g][0] == ns:
-                self._add(TOPIC_GT_SEGMENTS, ns, gt[g])
-                g += 1
-        for k in range(g, len(gt)):
-            self._add(TOPIC_GT_SEGMENTS, self._gt_buf[k][0], gt[k])
-        self.n_ground_truth += len(gt)
+        """Write the buffered samples: joint states in one chunk, ground truth in another.
+
+        Separate chunks let the estimator's reader skip ground truth without decompressing it
+        (it sees from the message indexes which channels a chunk holds); MCAP readers merge
+        overlapping chunks by log time.
+        """
+        if self._js_buf:
+            for (ns, _), data in zip(self._js_buf, self._joint_state_messages(), strict=True):
+                self._add(TOPIC_JOINT_STATES, ns, data)
+            self._mcap.flush()
+        if self._gt_buf:
+            for (ns, _), data in zip(self._gt_buf, self._poses_messages(), strict=True):
+                self._add(TOPIC_GT_SEGMENTS, ns, data)
+            self._mcap.flush()
+            self.n_ground_truth += len(self._gt_buf)
         self._js_buf.clear()
         self._gt_buf.clear()
 
@@ -796,20 +799,29 @@ class RunWriter:
 # ================================================================== low-level reader
 @dataclass
 class TopicMessages:
-    """Raw messages of one channel, in file order."""
+    """Messages of one channel, in file order; kept payloads as blocks of equal-length rows."""
 
     topic: str
     schema_name: str
     schema_encoding: str
     message_encoding: str
-    log_time: list[int] = field(default_factory=list)
-    data: list[bytes] = field(default_factory=list)
-    publish_time: list[int] = field(default_factory=list)
-    sequence: list[int] = field(default_factory=list)
+    blocks: list[np.ndarray] = field(default_factory=list)  # (n, L) uint8 payload rows
+    block_times: list[np.ndarray] = field(default_factory=list)  # (n,) uint64 log times
+    publish_time: list[int] = field(default_factory=list)  # only with keep_all
+    sequence: list[int] = field(default_factory=list)  # only with keep_all
     count: int = 0
     kept: bool = False
     first_ns: int | None = None
     last_ns: int | None = None
+
+    @property
+    def data(self) -> list[bytes]:
+        """Every kept payload as bytes (convenient, slower than `blocks`)."""
+        return [row.tobytes() for block in self.blocks for row in block]
+
+    @property
+    def log_time(self) -> list[int]:
+        return [int(t) for times in self.block_times for t in times]
 
 
 @dataclass
@@ -915,6 +927,50 @@ def read_mcap(
             c = _read_record_body(Channel, bytes(mv[off : off + length]))
             contents.channels[c.id] = c
 
+    def take_block(tm: TopicMessages, raw: bytes, p: int, end: int, ilen: int) -> bool:
+        """Take the rest of a chunk at once if it is equal-length messages of one channel."""
+        rec = 9 + ilen
+        if (end - p) % rec or ilen < 22:
+            return False
+        recs = np.frombuffer(raw, np.uint8, count=end - p, offset=p).reshape(-1, rec)
+        if not (recs[:, :11] == recs[0, :11]).all():  # opcode, length, channel id
+            return False
+        times = np.ascontiguousarray(recs[:, 15:23]).view("<u8").reshape(-1)
+        tm.blocks.append(recs[:, 31:])
+        tm.block_times.append(times)
+        tm.count += recs.shape[0]
+        if tm.first_ns is None:
+            tm.first_ns = int(times[0])
+        tm.last_ns = int(times[-1])
+        return True
+
+    def skip_chunk(after: int) -> bool:
+        """Count a chunk from the message indexes that follow it, if none of it is kept."""
+        found = []
+        q = after
+        while q + 15 <= size:
+            qop, qlen = _REC_HEAD.unpack_from(view, q)
+            if qop != _OP_MESSAGE_INDEX or q + 9 + qlen > size:
+                break
+            cid, rlen = _INDEX_HEAD.unpack_from(view, q + 9)
+            n = rlen // 16
+            if n:
+                first = _U64.unpack_from(view, q + 15)[0]
+                last = _U64.unpack_from(view, q + 15 + 16 * (n - 1))[0]
+                found.append((cid, n, first, last))
+            q += 9 + qlen
+        if not found or any(
+            cid not in contents.channels or keep_all or contents.channels[cid].topic in keep_set
+            for cid, _, _, _ in found
+        ):
+            return False
+        for cid, n, first, last in found:
+            tm = by_channel.get(cid) or channel_for(cid)
+            tm.count += n
+            tm.first_ns = first if tm.first_ns is None else min(tm.first_ns, first)
+            tm.last_ns = last if tm.last_ns is None else max(tm.last_ns, last)
+        return True
+
     view = memoryview(buf)
     off = 8
     while True:
@@ -930,7 +986,9 @@ def read_mcap(
             contents.problem = f"its last record is cut off at byte {off}"
             break
         try:
-            if op == _OP_CHUNK:
+            if op == _OP_CHUNK and skip_chunk(body + length):
+                pass
+            elif op == _OP_CHUNK:
                 _, _, usize, crc, clen = _CHUNK_HEAD.unpack_from(view, body)
                 compression = bytes(view[body + 32 : body + 32 + clen]).decode()
                 (dlen,) = struct.unpack_from("<Q", view, body + 32 + clen)
@@ -940,6 +998,7 @@ def read_mcap(
                     raise ValueError("chunk CRC mismatch")
                 inner = memoryview(raw)
                 p, end = 0, len(raw)
+                tried_block = keep_all
                 while p < end:  # the hot loop: one unpack per message
                     if p + 31 <= end:
                         iop, ilen, cid, seq, log_time, pub_time = _MSG_FULL.unpack_from(inner, p)
@@ -947,15 +1006,20 @@ def read_mcap(
                         iop, ilen = _REC_HEAD.unpack_from(inner, p)
                     if iop == _OP_MESSAGE:
                         tm = by_channel.get(cid) or channel_for(cid)
+                        if not tried_block and tm.kept:
+                            tried_block = True
+                            if take_block(tm, raw, p, end, ilen):
+                                break
                         tm.count += 1
                         if tm.first_ns is None:
                             tm.first_ns = log_time
                         tm.last_ns = log_time
                         if tm.kept:
-                            tm.log_time.append(log_time)
-                            tm.data.append(raw[p + 31 : p + 9 + ilen])
+                            row = np.frombuffer(raw, np.uint8, count=ilen - 22, offset=p + 31)
+                            tm.blocks.append(row[None, :])
+                            tm.block_times.append(np.array([log_time], dtype=np.uint64))
                             if keep_all:
-                                contents.order.append((tm.topic, len(tm.data) - 1))
+                                contents.order.append((tm.topic, len(tm.blocks) - 1))
                                 tm.publish_time.append(pub_time)
                                 tm.sequence.append(seq)
                     else:
@@ -1095,32 +1159,51 @@ def _decode_joint_states_slow(
 
 
 def _decode_joint_states(
-    path: Path, datas: list[bytes], n_joints: int
+    path: Path, blocks: list[np.ndarray], n_joints: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """All joint-state payloads -> (ns (N,), values (N, 3, n_joints)); fast path when possible."""
     layout = _joint_state_layout(n_joints)
-    n = len(datas)
+    n = sum(b.shape[0] for b in blocks)
     ns = np.empty(n, dtype=np.int64)
     vals = np.empty((n, 3, n_joints))
-    same = np.fromiter((len(d) == layout.length for d in datas), dtype=bool, count=n)
-    slow = np.flatnonzero(~same)
-    fast = np.flatnonzero(same)
-    step = 1024  # blocks of ~300 kB stay in cache and reuse memory (page faults are costly)
-    for b in range(0, fast.size, step):
-        idx = fast[b : b + step]
-        rows = np.frombuffer(b"".join([datas[i] for i in idx]), dtype=np.uint8)
-        ok, parsed = layout.parse(rows.reshape(idx.size, layout.length))
-        # Timestamps must be sec >= 0, 0 <= nsec < 1e9; anything else gets the slow path's error.
+    slow: list[int] = []
+    slow_data: dict[int, bytes] = {}
+    pending: list[np.ndarray] = []  # consecutive fixed-layout blocks, parsed ~1000 rows at once
+    pending_start = 0
+
+    def parse_pending() -> None:
+        if not pending:
+            return
+        rows = np.concatenate(pending) if len(pending) > 1 else pending[0]
+        ok, parsed = layout.parse(rows)
+        # Timestamps must be sec >= 0, 0 <= nsec < 1e9; else the slow path's error.
         ok &= (parsed[:, 0] >= 0) & (parsed[:, 1] >= 0) & (parsed[:, 1] < _NS)
-        good = idx[ok]
-        ns[good] = parsed[ok, 0].astype(np.int64) * _NS + parsed[ok, 1].astype(np.int64)
-        vals[good] = parsed[ok, 2:].reshape(-1, 3, n_joints)
-        slow = np.concatenate([slow, idx[~ok]])
-    if slow.size:
+        sl = slice(pending_start, pending_start + rows.shape[0])
+        ns[sl] = parsed[:, 0].astype(np.int64) * _NS + parsed[:, 1].astype(np.int64)
+        vals[sl] = parsed[:, 2:].reshape(-1, 3, n_joints)
+        for k in np.flatnonzero(~ok).tolist():
+            slow.append(pending_start + k)
+            slow_data[pending_start + k] = rows[k].tobytes()
+        pending.clear()
+
+    start = 0
+    for block in blocks:
+        if block.shape[1] != layout.length:
+            parse_pending()
+            for k, row in enumerate(block):
+                slow.append(start + k)
+                slow_data[start + k] = row.tobytes()
+        else:
+            if not pending:
+                pending_start = start
+            pending.append(block)
+            if sum(b.shape[0] for b in pending) >= 1024:  # ~1 MB: cache-sized batches
+                parse_pending()
+        start += block.shape[0]
+    parse_pending()
+    if slow:
         slow.sort()
-        s_ns, s_vals = _decode_joint_states_slow(
-            path, [datas[i] for i in slow], slow.tolist(), n_joints
-        )
+        s_ns, s_vals = _decode_joint_states_slow(path, [slow_data[i] for i in slow], slow, n_joints)
         ns[slow] = s_ns
         vals[slow] = s_vals
     return ns, vals
@@ -1161,7 +1244,7 @@ def _run_from_contents(path: Path, contents: McapContents, allow_truncated: bool
         )
     if js.count == 0:
         raise LogError(f"{path}: topic {TOPIC_JOINT_STATES} has no messages")
-    ns, vals = _decode_joint_states(path, js.data, robot.n_joints)
+    ns, vals = _decode_joint_states(path, js.blocks, robot.n_joints)
     for f, name in enumerate(_JS_FIELDS):
         bad = ~np.isfinite(vals[:, f]).all(axis=1)
         if bad.any():
@@ -1277,7 +1360,11 @@ def strip_ground_truth(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
             if topic in new_ids:
                 tm = contents.topics[topic]
                 w.add_message(
-                    new_ids[topic], tm.log_time[k], tm.data[k], tm.publish_time[k], tm.sequence[k]
+                    new_ids[topic],
+                    int(tm.block_times[k][0]),
+                    tm.blocks[k][0].tobytes(),
+                    tm.publish_time[k],
+                    tm.sequence[k],
                 )
         w.finish()
     os.replace(tmp, dst)
