@@ -200,12 +200,15 @@ def write_occupancy_png(
         Patch(facecolor="#000000", label="contact (occupied)"),
         Patch(facecolor="#b0b0b0", label="unknown"),
     ]
-    for name, traj in (trajectories or {}).items():
+    # raw first and dashed, so the optimised trajectory stays visible where they coincide
+    order = sorted((trajectories or {}).items(), key=lambda kv: kv[0] != "raw")
+    for name, traj in order:
         traj = _check_poses(traj, name=f"trajectory {name}")
         (line,) = ax.plot(
             traj[:, 0],
             traj[:, 1],
-            lw=1.2,
+            lw=1.6 if name == "raw" else 1.0,
+            ls="--" if name == "raw" else "-",
             label=f"trajectory ({name})",
             color=_TRAJECTORY_COLOURS.get(name),
         )

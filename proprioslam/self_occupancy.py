@@ -34,8 +34,9 @@ __all__ = [
 class SelfOccupancyConfig:
     """How often the body's footprint is recorded and how the union is simplified."""
 
-    interval_s: float = 0.25  # record every segment's footprint this often: a moving
-    #                           segment travels ~0.1 m in that time, less than its length
+    interval_s: float = 0.1  # record every segment's footprint this often. Measured on a
+    #   pybullet run (4 m tube): free-space IoU 0.78 / 0.86 / 0.91 / 0.92 at 0.5 / 0.25 / 0.1 /
+    #   0.05 s, union CPU time roughly proportional; 0.1 s is the knee
     dedup_m: float = 0.002  # skip a footprint whose corners all moved less than this since
     #                         the last kept footprint of the same segment (anchored segments)
     simplify_m: float = 0.002  # tolerance for simplifying the free-space union (0: exact)
