@@ -125,33 +125,67 @@ class Tube:
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc length and signed lateral offset (left positive) of world points.
 
-        Points before the start or past the end project onto the straight extension of the
-        first or last centreline segment, so ``s`` may be negative or exceed ``arc_length``.
+        The centreline is treated as the smooth curve it samples: heading linear in ``s``
+        between samples (a chain of circular arcs, integrated exactly), so the foot point, and
+        with it the field's gradient, has no kinks at the samples. (Projecting on the polyline
+        instead tilts the normal by up to half a sample's turn, ~0.2 deg at R = 3 m: a hidden
+        tangential force of the kind the SDF is there to avoid.) Points before the start or
+        past the end project onto the straight extension of the end tangent, so ``s`` may be
+        negative or exceed ``arc_length``.
         """
         p = np.atleast_2d(np.asarray(points, dtype=float))
+        s_cur = self._polyline_s(p)
+        for _ in range(4):  # Newton on f(s) = (p - c(s)) . t(s)
+            c, th, kappa = self._curve(s_cur)
+            d = p - c
+            t = np.stack([np.cos(th), np.sin(th)], axis=-1)
+            nrm = np.stack([-np.sin(th), np.cos(th)], axis=-1)
+            f = np.einsum("ij,ij->i", d, t)
+            lat = np.einsum("ij,ij->i", d, nrm)
+            s_cur = s_cur + f / (1.0 - kappa * lat)
+        c, th, _ = self._curve(s_cur)
+        nrm = np.stack([-np.sin(th), np.cos(th)], axis=-1)
+        return s_cur, np.einsum("ij,ij->i", p - c, nrm)
+
+    def _curve(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centre, heading and curvature at arc lengths ``s`` (straight beyond the ends)."""
+        k = len(self.s)
+        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, k - 2)
+        h = self.s[i + 1] - self.s[i]
+        kappa = (self.heading[i + 1] - self.heading[i]) / h
+        u = s - self.s[i]
+        outside = (s < self.s[0]) | (s > self.s[-1])
+        before = s < self.s[0]
+        kappa = np.where(outside, 0.0, kappa)
+        base = np.where(before[:, None], self.centreline[0], self.centreline[i])
+        th0 = np.where(before, self.heading[0], self.heading[i])
+        after = s > self.s[-1]
+        base = np.where(after[:, None], self.centreline[-1], base)
+        th0 = np.where(after, self.heading[-1], th0)
+        u = np.where(before, s - self.s[0], np.where(after, s - self.s[-1], u))
+        mid = th0 + 0.5 * kappa * u
+        chord = u * np.sinc(kappa * u / (2.0 * np.pi))  # exact arc: |c(u) - c(0)|
+        c = base + chord[:, None] * np.stack([np.cos(mid), np.sin(mid)], axis=-1)
+        return c, th0 + kappa * u, kappa
+
+    def _polyline_s(self, p: np.ndarray) -> np.ndarray:
+        """Starting guess: arc length of the nearest point on the centreline polyline."""
         _, idx = self._tree.query(p)
         k = len(self.s)
         best_s = np.full(len(p), np.nan)
-        best_l = np.zeros(len(p))
         best_d = np.full(len(p), np.inf)
         for off in (-1, 0):  # the segments before and after the nearest sample
             i0 = np.clip(idx + off, 0, k - 2)
             a = self.centreline[i0]
-            b = self.centreline[i0 + 1]
-            ab = b - a
+            ab = self.centreline[i0 + 1] - a
             seg = np.linalg.norm(ab, axis=-1)
             t = np.einsum("ij,ij->i", p - a, ab) / seg**2
-            lo = np.where(i0 == 0, -np.inf, 0.0)
-            hi = np.where(i0 == k - 2, np.inf, 1.0)
-            t = np.clip(t, lo, hi)
-            foot = a + t[:, None] * ab
-            d = np.linalg.norm(p - foot, axis=-1)
-            cross = ab[:, 0] * (p - a)[:, 1] - ab[:, 1] * (p - a)[:, 0]
+            t = np.clip(t, np.where(i0 == 0, -np.inf, 0.0), np.where(i0 == k - 2, np.inf, 1.0))
+            d = np.linalg.norm(p - (a + t[:, None] * ab), axis=-1)
             better = d < best_d
             best_d = np.where(better, d, best_d)
             best_s = np.where(better, self.s[i0] + t * seg, best_s)
-            best_l = np.where(better, np.sign(cross) * d, best_l)
-        return best_s, best_l
+        return best_s
 
     def progress(self, points: np.ndarray) -> np.ndarray:
         """Distance along the tube (arc length of the centreline projection) of world points."""
@@ -224,7 +258,9 @@ def generate_tube(cfg: TubeConfig) -> Tube:
     ds = np.diff(s)
     heading = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
     mid_heading = 0.5 * (heading[1:] + heading[:-1])
-    steps = np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1) * ds[:, None]
+    # Heading is linear between samples: each step is an exact circular arc (chord = ds sinc).
+    chord = ds * np.sinc(np.diff(heading) / (2.0 * np.pi))
+    steps = np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1) * chord[:, None]
     centre = np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
 
     # Width and roughness fade in over 1 m after the canal (smoothstep), so the canal is calm.

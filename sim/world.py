@@ -278,8 +278,11 @@ class _World:
 
     def segment_poses(self) -> np.ndarray:
         """World (x, y, theta) of every segment centre, head first."""
-        states = self.p.getLinkStates(
-            self.snake.body, self.snake.segments, physicsClientId=self.client
+        states = self.p.getLinkStates(  # forward kinematics: else poses lag one step
+            self.snake.body,
+            self.snake.segments,
+            computeForwardKinematics=1,
+            physicsClientId=self.client,
         )
         out = np.empty((len(states), 3))
         for i, st in enumerate(states):

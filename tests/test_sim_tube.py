@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString
 
-from sim.tube import TubeConfig, distance_to_polyline, generate_tube, paper_width
+from sim.tube import TubeConfig, arc_tube, distance_to_polyline, generate_tube, paper_width
 
 SEEDS = range(40)
 
@@ -77,8 +77,23 @@ def test_progress_in_a_bend_follows_the_centreline() -> None:
     normal = np.stack([-np.sin(tube.heading[idx]), np.cos(tube.heading[idx])], axis=-1)
     pts = tube.centreline[idx] + 0.1 * normal  # 10 cm to the left of the centreline
     s, lat = tube.project(pts)
-    np.testing.assert_allclose(s, tube.s[idx], atol=2e-3)
-    np.testing.assert_allclose(lat, 0.1, atol=1e-4)
+    np.testing.assert_allclose(s, tube.s[idx], atol=1e-6)
+    np.testing.assert_allclose(lat, 0.1, atol=1e-6)
+
+
+def test_field_gradient_has_no_tangential_part_in_an_arc() -> None:
+    """Frictionless walls must push only along the normal: the field's gradient near the
+    wall of an R = 3 m arc is radial (no polyline kinks)."""
+    tube = arc_tube(12.0, 3.0, 0.42)
+    ang = np.linspace(0.3, 3.5, 2000)
+    for r in (3.0 - 0.21 + 0.003, 3.0 + 0.21 - 0.003):
+        pts = np.stack([r * np.sin(ang), 3.0 - r * np.cos(ang)], axis=-1)
+        h = 1e-6
+        gx = (tube.free_distance(pts + [h, 0]) - tube.free_distance(pts - [h, 0])) / (2 * h)
+        gy = (tube.free_distance(pts + [0, h]) - tube.free_distance(pts - [0, h])) / (2 * h)
+        tangential = gx * np.cos(ang) + gy * np.sin(ang)
+        assert np.abs(tangential).max() < 1e-6
+        np.testing.assert_allclose(tube.free_distance(pts), 0.003, atol=1e-9)
 
 
 def test_distance_to_polyline_exact() -> None:

@@ -1,0 +1,185 @@
+"""Physics measurements of the simulated testbed, for the issue note.
+
+    .venv/bin/python bench/sim_physics.py progress      # progress/cycle, straight and curved
+    .venv/bin/python bench/sim_physics.py friction      # wall-friction table: progress, slip
+    .venv/bin/python bench/sim_physics.py completion --seeds 0 1 2   # 20 m tubes completed
+
+Each section is merged into bench/results/sim_physics.json (written atomically) together with
+the command line, the configs and the machine, so every number says where it came from. Run
+one at a time: each is one heavy process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from proprioslam.robot import RobotModel  # noqa: E402
+from sim.gait import GaitConfig  # noqa: E402
+from sim.tube import TubeConfig, arc_tube, generate_tube  # noqa: E402
+from sim.world import SimConfig, anchor_slip, simulate, simulate_tube  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results" / "sim_physics.json"
+ROBOT = RobotModel()
+GAIT = GaitConfig()
+CYCLE = GAIT.cycle_time(ROBOT.n_segments)
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+    }
+
+
+def _run_tube(tube, sim: SimConfig, tail_s: float) -> dict:
+    samples: list = []
+    result = simulate_tube(tube, ROBOT, GAIT, sim, samples.append, tail_s=tail_s)
+    t = np.array([s.t for s in samples])
+    mask = np.array([s.mask for s in samples])
+    poses = np.array([s.segment_poses for s in samples])
+    slip = anchor_slip(t, mask, poses)
+    return {
+        "reason": result.reason,
+        "cycles": result.cycles,
+        "progress_per_cycle_m": result.cycle_progress_m,
+        "progress_per_cycle": _stats(result.cycle_progress_m),
+        "anchor_slip_m": _stats(slip),
+        "wall_time_s": result.wall_time_s,
+    }
+
+
+def _centred_tail(length: float) -> float:
+    return 0.5 * (length - ROBOT.n_segments * ROBOT.segment_length)
+
+
+def progress(args) -> dict:
+    """Progress per cycle in straight tubes of three widths and inside R = 3 m / 1.5 m arcs."""
+    sim = SimConfig(max_time=args.cycles * CYCLE)
+    rows = {}
+    for name, radius, width in [
+        ("straight_W0.40", math.inf, 0.40),
+        ("straight_W0.42", math.inf, 0.42),
+        ("straight_W0.45", math.inf, 0.45),
+        ("arc_R3_W0.42", 3.0, 0.42),
+        ("arc_R1.5_W0.42", 1.5, 0.42),
+    ]:
+        length = 14.0
+        tube = arc_tube(length, radius, width, TubeConfig())
+        rows[name] = _run_tube(tube, sim, tail_s=_centred_tail(length) - 2.0)
+        print(name, np.round(rows[name]["progress_per_cycle_m"], 3), flush=True)
+    return {"cycles_per_run": args.cycles, "rows": rows}
+
+
+def friction(args) -> dict:
+    """Wall-friction sweep in a straight W 0.42 m tube, floor friction 0.001 (the default)."""
+    sim = SimConfig(max_time=args.cycles * CYCLE)
+    rows = {}
+    for mu in (0.0, 0.01, 0.05, 0.1, 0.3, 0.9, 1.2):
+        length = 12.0
+        tube = arc_tube(length, args.radius, 0.42, TubeConfig(wall_friction=mu))
+        rows[str(mu)] = _run_tube(tube, sim, tail_s=_centred_tail(length) - 1.0)
+        r = rows[str(mu)]
+        print(
+            f"mu={mu}: progress/cycle {np.round(r['progress_per_cycle_m'], 3)} "
+            f"slip median {r['anchor_slip_m'].get('median', float('nan')):.4f}",
+            flush=True,
+        )
+    return {"cycles_per_run": args.cycles, "radius_m": args.radius, "width_m": 0.42, "rows": rows}
+
+
+def completion(args) -> dict:
+    """Full default 20 m tubes: does the snake reach the end? (one run per seed)."""
+    prior = _load().get("completion", {}).get("runs", {})
+    runs = dict(prior)
+    for seed in args.seeds:
+        cfg = TubeConfig(seed=seed)
+        t0 = time.perf_counter()
+        result = simulate(cfg, ROBOT, GAIT, SimConfig(max_time=args.max_time), lambda s: None)
+        runs[str(seed)] = {
+            "reason": result.reason,
+            "progress_m": result.progress_m,
+            "tube_length_m": generate_tube(cfg).arc_length,
+            "sim_time_s": result.sim_time_s,
+            "cycles": result.cycles,
+            "mean_progress_per_cycle_m": float(np.mean(result.cycle_progress_m))
+            if result.cycle_progress_m
+            else None,
+            "wall_time_s": time.perf_counter() - t0,
+        }
+        print(seed, runs[str(seed)], flush=True)
+    done = [r["reason"] == "reached_end" for r in runs.values()]
+    return {
+        "max_time_s": args.max_time,
+        "runs": runs,
+        "n_seeds": len(done),
+        "fraction_completed": float(np.mean(done)) if done else None,
+    }
+
+
+def _load() -> dict:
+    if OUT.exists():
+        return json.loads(OUT.read_text())
+    return {}
+
+
+def _save(section: str, data: dict) -> None:
+    doc = _load()
+    doc[section] = {
+        **data,
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "load_average_at_end": os.getloadavg(),
+        },
+        "configs": {
+            "robot": ROBOT.to_dict(),
+            "gait": GAIT.to_dict(ROBOT.n_segments),
+            "sim": SimConfig().to_dict(),
+        },
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=OUT.parent, prefix=OUT.name, suffix=".partial")
+    with os.fdopen(fd, "w") as f:
+        json.dump(doc, f, indent=1)
+    os.replace(tmp, OUT)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("progress")
+    a.add_argument("--cycles", type=int, default=3)
+    b = sub.add_parser("friction")
+    b.add_argument("--cycles", type=int, default=3)
+    b.add_argument("--radius", type=float, default=math.inf, help="inf: straight tube")
+    c = sub.add_parser("completion")
+    c.add_argument("--seeds", type=int, nargs="+", required=True)
+    c.add_argument("--max-time", type=float, default=900.0)
+    args = ap.parse_args()
+    data = {"progress": progress, "friction": friction, "completion": completion}[args.what](args)
+    _save(args.what, data)
+
+
+if __name__ == "__main__":
+    main()
