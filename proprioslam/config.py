@@ -1,0 +1,96 @@
+"""One config object for map reconstruction, one section per stage, defaults in the stages.
+
+Each stage owns its config dataclass (next to the algorithm it tunes); this module gathers
+them so a whole reconstruction is described by one file, and the config actually used is
+written next to every output (``config.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from proprioslam.contact import ContactConfig
+from proprioslam.contour import ContourConfig
+from proprioslam.match import MatchConfig
+from proprioslam.motion_model import MotionModelConfig
+from proprioslam.occupancy_grid import GridConfig
+from proprioslam.self_occupancy import SelfOccupancyConfig
+from proprioslam.stable_pose import StablePoseConfig
+
+
+class ConfigError(ValueError):
+    """A config file or value the user gave is wrong; the message is one line."""
+
+
+@dataclass
+class GraphConfig:
+    """How the pose graph is built and solved."""
+
+    max_match_span: int = 2  # match stable pose i with i+1 .. i+span (overlapping poses)
+    robust: str | None = "huber"  # robust kernel on match factors (None, huber, cauchy, ...)
+    robust_k: float = 1.345
+    method: str = "lm"  # "lm" (batch Levenberg-Marquardt) or "isam2"
+    prior_sigma_xy: float = 1e-4
+    prior_sigma_theta: float = 1e-5
+
+
+@dataclass
+class MapConfig:
+    """Everything that tunes `proprioslam map`."""
+
+    motion_model: MotionModelConfig = field(default_factory=MotionModelConfig)
+    stable_pose: StablePoseConfig = field(default_factory=StablePoseConfig)
+    contour: ContourConfig = field(default_factory=ContourConfig)
+    match: MatchConfig = field(default_factory=MatchConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    self_occupancy: SelfOccupancyConfig = field(default_factory=SelfOccupancyConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MapConfig:
+        """Build from nested dicts; unknown sections or keys are an error, not ignored."""
+        if not isinstance(data, dict):
+            raise ConfigError("config must be a table of sections")
+        sections = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(sections))
+        if unknown:
+            raise ConfigError(f"unknown config section(s): {', '.join(unknown)}")
+        built = {}
+        for name, f in sections.items():
+            section_cls = f.default_factory  # type: ignore[misc]
+            values = data.get(name, {})
+            if not isinstance(values, dict):
+                raise ConfigError(f"config section [{name}] must be a table")
+            known = {sf.name for sf in dataclasses.fields(section_cls)}
+            bad = sorted(set(values) - known)
+            if bad:
+                raise ConfigError(f"unknown key(s) in [{name}]: {', '.join(bad)}")
+            try:
+                built[name] = section_cls(**values)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"bad value in [{name}]: {exc}") from None
+        return cls(**built)
+
+
+def load_config(path: str | Path | None) -> MapConfig:
+    """Read a JSON or TOML config file (sections as in `MapConfig`); None gives defaults."""
+    if path is None:
+        return MapConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"cannot parse config {path}: {exc}") from None
+    return MapConfig.from_dict(data)

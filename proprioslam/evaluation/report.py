@@ -1,0 +1,64 @@
+"""Score one reconstruction against the ground truth in its log (evaluation only).
+
+This is where the estimator's results meet the simulator's truth: the estimator's world frame
+is the robot pose at its first sample, so every estimate is moved into the ground truth's world
+by the true robot pose at that time before maps are compared; trajectories are compared in
+their first-pose frames (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from proprioslam.evaluation.ground_truth import GroundTruth, read_ground_truth
+from proprioslam.evaluation.map_metrics import MapMetricsConfig, evaluate_maps, to_frame
+from proprioslam.evaluation.metrics import associate, evaluate_trajectory
+from proprioslam.robot import footprint_corners
+
+if TYPE_CHECKING:  # the pipeline imports this module lazily; no import cycle at run time
+    from proprioslam.pipeline import Result
+
+
+def true_robot_poses(gt: GroundTruth, middle: int) -> np.ndarray:
+    """The ground-truth robot pose (middle segment, DESIGN.md) at every ground-truth sample."""
+    return gt.segment_poses[:, middle, :]
+
+
+def evaluate_result(
+    result: Result, gt: GroundTruth | None = None, cfg: MapMetricsConfig | None = None
+) -> dict[str, Any]:
+    """Report figures against ground truth; an empty dict when the log carries none."""
+    if gt is None:
+        gt = read_ground_truth(result.run.path)
+    if gt is None or gt.t.size == 0:
+        return {}
+    robot = result.run.robot
+    t = result.run.t
+    gt_robot = true_robot_poses(gt, robot.middle)
+    out: dict[str, Any] = {}
+    for name, traj in (("raw", result.trajectory_raw), ("optimised", result.trajectory_optimised)):
+        errors = evaluate_trajectory(t, traj, gt.t, gt_robot)
+        out[f"termination_error_{name}_m"] = errors.termination_error_m
+        out[f"ate_rmse_{name}_m"] = errors.ate_rmse_m
+        out[f"ate_rmse_se2_{name}_m"] = errors.ate_rmse_se2_m
+        out[f"rpe_translation_rmse_per_m_{name}"] = errors.rpe_translation_rmse_per_m
+        out[f"rpe_rotation_rmse_rad_per_m_{name}"] = errors.rpe_rotation_rmse_rad_per_m
+        out["path_length_true_m"] = errors.path_length_gt_m
+    # The estimator's world frame, seen from the ground truth's world.
+    origin = associate(t[:1], gt.t, gt_robot).gt[0]
+    if len(gt.walls) >= 2:
+        body = footprint_corners(gt.segment_poses, robot.segment_length, robot.segment_width)
+        maps = {
+            "raw": (
+                to_frame(origin, result.free_space_raw),
+                to_frame(origin, points=result.contacts_raw),
+            ),
+            "optimised": (
+                to_frame(origin, result.free_space_optimised),
+                to_frame(origin, points=result.contacts_optimised),
+            ),
+        }
+        out.update(evaluate_maps(maps, gt.walls[0], gt.walls[1], body, cfg))
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}

@@ -1,0 +1,306 @@
+"""Map reconstruction from one run log: the paper's steps, in order.
+
+``run(log, config)`` replays the log and returns a `Result`; ``write_outputs`` puts the fixed
+output files of DESIGN.md into a folder atomically. Ground truth is read only when the caller
+asks for evaluation, and only through `proprioslam.evaluation`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from proprioslam import __version__
+from proprioslam.config import MapConfig
+from proprioslam.contact import Contacts, detect_contacts, place_contacts
+from proprioslam.match import Match, match_stable_poses
+from proprioslam.motion_model import MotionEstimate, estimate_motion
+from proprioslam.occupancy_grid import OccupancyGrid, build_grid
+from proprioslam.pose_graph import PoseGraph
+from proprioslam.robot import compose, invert, relative, wrap_angle
+from proprioslam.runlog import Run, read_run
+from proprioslam.self_occupancy import (
+    SelfOccupancy,
+    collect_self_occupancy,
+    free_space,
+    place_self_occupancy,
+)
+from proprioslam.stable_pose import StablePose, detect_stable_poses
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class Result:
+    """Everything one reconstruction produced, in the estimator's world frame."""
+
+    run: Run
+    config: MapConfig
+    motion: MotionEstimate
+    stable_poses: list[StablePose]
+    matches: list[Match]
+    node_samples: np.ndarray  # (K,) sample index of every graph node
+    node_poses_raw: np.ndarray  # (K, 3)
+    node_poses_optimised: np.ndarray  # (K, 3)
+    node_covariances: np.ndarray  # (K, 3, 3) marginals of the optimised graph
+    trajectory_raw: np.ndarray  # (N, 3) robot pose at every sample
+    trajectory_optimised: np.ndarray  # (N, 3)
+    self_occupancy: SelfOccupancy
+    contacts: Contacts
+    free_space_raw: Any  # shapely geometry
+    free_space_optimised: Any
+    grid: OccupancyGrid
+    graph: PoseGraph
+    timing_s: dict[str, float] = field(default_factory=dict)
+    evaluation: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def contacts_raw(self) -> np.ndarray:
+        return place_contacts(self.contacts, self.node_poses_raw)
+
+    @property
+    def contacts_optimised(self) -> np.ndarray:
+        return place_contacts(self.contacts, self.node_poses_optimised)
+
+    def report(self) -> dict[str, Any]:
+        """The figures of report.json (DESIGN.md fixed keys, plus a few more)."""
+        t = self.run.t
+        steps = np.diff(self.trajectory_raw[:, :2], axis=0)
+        accepted = [m for m in self.matches if m.accepted]
+        rejected: dict[str, int] = {}
+        for m in self.matches:
+            if not m.accepted:
+                key = m.reason.split(":")[0]
+                rejected[key] = rejected.get(key, 0) + 1
+        report: dict[str, Any] = {
+            "n_samples": int(t.size),
+            "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
+            "n_reference_points": len(self.motion.reference_points),
+            "n_gaps": int(self.motion.n_gaps),
+            "n_stable_poses": len(self.stable_poses),
+            "n_nodes": int(self.node_samples.size),
+            "n_matches": len(accepted),
+            "n_matches_rejected": len(self.matches) - len(accepted),
+            "matches_rejected_by_reason": rejected,
+            "path_length_raw_m": float(np.linalg.norm(steps, axis=1).sum()),
+            "path_length_optimised_m": float(
+                np.linalg.norm(np.diff(self.trajectory_optimised[:, :2], axis=0), axis=1).sum()
+            ),
+            "n_contacts": int(self.contacts.points.shape[0]),
+            "truncated_log": bool(self.run.truncated),
+            "warnings": list(self.run.warnings),
+            "timing_s": {k: round(v, 4) for k, v in self.timing_s.items()},
+            "proprioslam_version": __version__,
+        }
+        report.update(self.evaluation)
+        return report
+
+
+@contextmanager
+def _stage(timing: dict[str, float], name: str, progress: Progress | None) -> Iterator[None]:
+    if progress is not None:
+        progress(name)
+    start = time.perf_counter()
+    yield
+    timing[name] = timing.get(name, 0.0) + time.perf_counter() - start
+
+
+def choose_nodes(n_samples: int, stable_poses: list[StablePose]) -> np.ndarray:
+    """Graph nodes: the first sample (the world frame), every stable pose, the last sample.
+
+    The first and last samples are nodes so that the termination position is optimised too.
+    """
+    idx = [0] + [p.index for p in stable_poses] + [n_samples - 1]
+    return np.unique(np.asarray(idx, dtype=int))
+
+
+def match_candidates(
+    stable_poses: list[StablePose], motion: MotionEstimate, cfg: MapConfig
+) -> list[Match]:
+    """Match every stable pose with the next `max_match_span` ones, from the odometry guess."""
+    matches = []
+    for a in range(len(stable_poses)):
+        for b in range(a + 1, min(a + 1 + cfg.graph.max_match_span, len(stable_poses))):
+            pa, pb = stable_poses[a], stable_poses[b]
+            guess = relative(motion.poses[pa.index], motion.poses[pb.index])
+            m = match_stable_poses(pa, pb, guess, cfg.match)
+            m.i, m.j = a, b
+            matches.append(m)
+    return matches
+
+
+def build_graph(
+    motion: MotionEstimate,
+    node_samples: np.ndarray,
+    stable_poses: list[StablePose],
+    matches: list[Match],
+    cfg: MapConfig,
+) -> PoseGraph:
+    """Odometry between consecutive nodes, accepted matches as between factors, a prior."""
+    graph = PoseGraph()
+    node_of_sample = {int(s): k for k, s in enumerate(node_samples)}
+    for k, s in enumerate(node_samples):
+        graph.add_pose(k, motion.poses[s])
+    g = cfg.graph
+    prior_cov = np.diag([g.prior_sigma_xy**2, g.prior_sigma_xy**2, g.prior_sigma_theta**2])
+    graph.add_prior(0, motion.poses[node_samples[0]], prior_cov)
+    for k in range(node_samples.size - 1):
+        rel, cov = motion.odometry(int(node_samples[k]), int(node_samples[k + 1]))
+        graph.add_between(k, k + 1, rel, cov)
+    for m in matches:
+        if not m.accepted:
+            continue
+        ka = node_of_sample[stable_poses[m.i].index]
+        kb = node_of_sample[stable_poses[m.j].index]
+        graph.add_between(ka, kb, m.rel, m.cov, robust=g.robust, robust_k=g.robust_k)
+    return graph
+
+
+def replace_trajectory(
+    raw: np.ndarray, node_samples: np.ndarray, node_optimised: np.ndarray
+) -> np.ndarray:
+    """The full-rate optimised trajectory: raw odometry re-placed between optimised nodes.
+
+    Each node k has a world correction ``C_k = opt_k ⊕ raw_k^-1``. A sample between nodes k
+    and k+1 gets the correction interpolated by its share of the raw path length between them,
+    so the trajectory passes through every optimised node and stays continuous.
+    """
+    raw_nodes = raw[node_samples]
+    corr = compose(node_optimised, invert(raw_nodes))
+    out = raw.copy()
+    before = slice(0, int(node_samples[0]))
+    out[before] = compose(corr[0], raw[before])
+    after = slice(int(node_samples[-1]), raw.shape[0])
+    out[after] = compose(corr[-1], raw[after])
+    for k in range(node_samples.size - 1):
+        s0, s1 = int(node_samples[k]), int(node_samples[k + 1])
+        seg = raw[s0 : s1 + 1]
+        d = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(seg[:, :2], axis=0), axis=1))]
+        alpha = d / d[-1] if d[-1] > 1e-12 else np.linspace(0.0, 1.0, seg.shape[0])
+        a = alpha[:, None]
+        c = np.empty((seg.shape[0], 3))
+        c[:, :2] = (1.0 - a) * corr[k, :2] + a * corr[k + 1, :2]
+        c[:, 2] = corr[k, 2] + alpha * wrap_angle(corr[k + 1, 2] - corr[k, 2])
+        out[s0 : s1 + 1] = compose(c, seg)
+    return out
+
+
+def run(
+    log: str | Path | Run,
+    config: MapConfig | None = None,
+    *,
+    allow_truncated: bool = False,
+    evaluate: bool = True,
+    progress: Progress | None = None,
+) -> Result:
+    """Reconstruct the map of one run: the paper's steps, in order."""
+    cfg = config or MapConfig()
+    timing: dict[str, float] = {}
+    with _stage(timing, "read_log", progress):
+        if isinstance(log, str | os.PathLike):
+            run_ = read_run(log, allow_truncated=allow_truncated)
+        else:  # an in-memory run (a `Run`, or any object with its fields, as in tests)
+            run_ = log
+    with _stage(timing, "motion_model", progress):
+        motion = estimate_motion(run_, cfg.motion_model)
+    with _stage(timing, "stable_poses", progress):
+        stable_poses = detect_stable_poses(run_, motion, cfg.stable_pose, cfg.contour)
+    with _stage(timing, "contour_matching", progress):
+        matches = match_candidates(stable_poses, motion, cfg)
+    with _stage(timing, "pose_graph", progress):
+        node_samples = choose_nodes(run_.t.size, stable_poses)
+        graph = build_graph(motion, node_samples, stable_poses, matches, cfg)
+        optimised = graph.optimise(method=cfg.graph.method)
+        node_opt = np.array([optimised[k] for k in range(node_samples.size)])
+        marg = graph.marginals()
+        node_cov = np.array([marg[k] for k in range(node_samples.size)])
+        traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
+    node_raw = motion.poses[node_samples]
+    with _stage(timing, "self_occupancy", progress):
+        occ = collect_self_occupancy(
+            run_.t, run_.measured, motion.poses, node_samples, run_.robot, cfg.self_occupancy
+        )
+        free_raw = free_space(place_self_occupancy(occ, node_raw), cfg.self_occupancy)
+        free_opt = free_space(place_self_occupancy(occ, node_opt), cfg.self_occupancy)
+    with _stage(timing, "contacts", progress):
+        contacts = detect_contacts(
+            run_.t,
+            run_.measured,
+            run_.commanded,
+            motion.active,
+            motion.poses,
+            node_samples,
+            run_.robot,
+            cfg.contact,
+        )
+    with _stage(timing, "occupancy_grid", progress):
+        grid = build_grid(free_opt, place_contacts(contacts, node_opt), cfg.grid)
+    result = Result(
+        run=run_,
+        config=cfg,
+        motion=motion,
+        stable_poses=stable_poses,
+        matches=matches,
+        node_samples=node_samples,
+        node_poses_raw=node_raw,
+        node_poses_optimised=node_opt,
+        node_covariances=node_cov,
+        trajectory_raw=motion.poses,
+        trajectory_optimised=traj_opt,
+        self_occupancy=occ,
+        contacts=contacts,
+        free_space_raw=free_raw,
+        free_space_optimised=free_opt,
+        grid=grid,
+        graph=graph,
+        timing_s=timing,
+    )
+    if evaluate:
+        with _stage(timing, "evaluation", progress):
+            from proprioslam.evaluation.report import evaluate_result
+
+            result.evaluation = evaluate_result(result)
+    return result
+
+
+def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -> Path:
+    """Write every output file into `out_dir`, atomically: a temp folder, then a rename."""
+    from proprioslam import export
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not force:
+        raise FileExistsError(f"output folder exists: {out_dir} (use --force to replace it)")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        start = time.perf_counter()
+        t = result.run.t
+        export.write_tum(tmp / "trajectory_raw.tum", t, result.trajectory_raw)
+        export.write_tum(tmp / "trajectory_optimised.tum", t, result.trajectory_optimised)
+        result.graph.write_g2o(tmp / "pose_graph.g2o")
+        export.write_result_layers(tmp, result)
+        (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
+        result.timing_s["write_outputs"] = time.perf_counter() - start
+        report = result.report()
+        (tmp / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+            os.replace(out_dir, old)
+            os.replace(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
