@@ -10,6 +10,7 @@ apart), so they are exactly consistent with `RobotModel` kinematics.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -92,6 +93,7 @@ def posture(points: np.ndarray, robot: RobotModel):
     return q, seg[m].copy(), seg
 
 
+@lru_cache(maxsize=4)
 def make_run(
     n_obs: int = 120,
     width: float = 0.42,
@@ -100,7 +102,10 @@ def make_run(
     robot: RobotModel = ROBOT,
     dt: float = 0.1,
 ) -> SyntheticRun:
-    """The snake advances ``advance`` metres while its wave travels ``wave_travel`` metres."""
+    """The snake advances ``advance`` metres while its wave travels ``wave_travel`` metres.
+
+    Cached: test modules share one run per argument set; do not modify the arrays.
+    """
     line = Centreline(length=robot.n_segments * robot.segment_length + advance + 1.5)
     lam = 1.0
     amp = 0.5 * width - 0.5 * robot.segment_width  # the body's outer edge reaches the wall

@@ -160,7 +160,7 @@ def test_contact_point_is_on_the_outer_side_of_the_bend():
 
 @pytest.fixture(scope="module")
 def curved():
-    return make_run(n_obs=120, advance=3.0, wave_travel=6.0)
+    return make_run(n_obs=100, advance=3.0, wave_travel=6.0)
 
 
 def test_curved_tube_contacts_are_precise_and_replaced_rigidly(curved):

@@ -86,9 +86,10 @@ def test_occupancy_png_and_npz(tmp_path, layers):
         grid,
         {"optimised": opt.trajectory, "raw": raw.trajectory},
         opt.contacts,
+        dpi=80,
     )
     img = matplotlib.image.imread(png)
-    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 500
+    assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 700
     rgb = img[..., :3].reshape(-1, 3)
     # the three cell states and a trajectory colour all appear in the picture
     assert np.any(np.all(np.isclose(rgb, 1.0, atol=0.02), axis=1))  # free: white

@@ -22,7 +22,7 @@ from proprioslam.self_occupancy import (
 
 @pytest.fixture(scope="module")
 def run():
-    return make_run(n_obs=160, advance=3.0, wave_travel=6.0)
+    return make_run(n_obs=100, advance=3.0, wave_travel=6.0)
 
 
 def _nodes(n: int, step: int = 10) -> np.ndarray:
