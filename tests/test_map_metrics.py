@@ -80,3 +80,13 @@ def test_to_frame_and_report_keys():
     assert out["free_space_iou_raw"] < 0.5
     assert out["contact_precision_optimised"] == 1.0
     assert {"coverage_raw", "deviation_raw", "area_outside_tube_m2_raw"} <= set(out)
+
+
+def test_holes_are_unknown_pockets_not_claimed_walls():
+    full = shapely.box(2.0, -W / 2, 8.0, W / 2)
+    holed = full.difference(shapely.box(4.0, -0.05, 4.5, 0.05))
+    a = map_metrics(full, NONE, LEFT, RIGHT, BODY)
+    b = map_metrics(holed, NONE, LEFT, RIGHT, BODY)
+    assert b.deviation == pytest.approx(a.deviation)
+    assert b.coverage == pytest.approx(a.coverage)
+    assert b.free_space_iou == pytest.approx(a.free_space_iou - 0.05 / (6 * W), abs=1e-3)

@@ -10,7 +10,9 @@ All inputs are in the ground truth's world frame: the caller moves estimates the
   share of the traversed wall length with a contact within ``recall_radius_m``.
 * Coverage and deviation, the underground-mapping convention: coverage is the share of the
   traversed true wall within ``boundary_tol_m`` of the mapped free-space boundary; deviation is
-  the share of that boundary farther than ``boundary_tol_m`` from any true wall.
+  the share of that boundary farther than ``boundary_tol_m`` from any true wall. The boundary
+  is the outer ring of each free-space polygon: that is where the map claims a wall. Holes
+  inside the free space are unknown pockets, not claimed walls, so they do not count.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 import shapely
 import shapely.affinity
 from scipy.spatial import cKDTree
-from shapely.geometry import LineString, Polygon
+from shapely.geometry import LineString, MultiLineString, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import substring
 
@@ -31,6 +33,7 @@ __all__ = [
     "MapMetricsConfig",
     "evaluate_maps",
     "map_metrics",
+    "outer_boundary",
     "to_frame",
     "traversed_tube",
     "tube_polygon",
@@ -128,6 +131,16 @@ def _sample_line(geom: BaseGeometry, step: float) -> np.ndarray:
     return np.vstack(out) if out else np.zeros((0, 2))
 
 
+def outer_boundary(geom: BaseGeometry) -> MultiLineString:
+    """The exterior rings of every polygon of ``geom`` (holes left out)."""
+    rings = [
+        LineString(p.exterior.coords)
+        for p in getattr(geom, "geoms", [geom])
+        if p.geom_type == "Polygon" and not p.is_empty
+    ]
+    return MultiLineString(rings)
+
+
 def map_metrics(
     free_space_geom: BaseGeometry,
     contacts: np.ndarray,
@@ -167,7 +180,9 @@ def map_metrics(
     else:
         precision, recall = float("nan"), 0.0
 
-    boundary_pts = _sample_line(free.boundary, cfg.sample_step_m) if not free.is_empty else None
+    boundary_pts = (
+        _sample_line(outer_boundary(free), cfg.sample_step_m) if not free.is_empty else None
+    )
     if boundary_pts is not None and boundary_pts.shape[0]:
         d_cov, _ = cKDTree(boundary_pts).query(trav_wall_pts)
         coverage = float(np.mean(d_cov <= cfg.boundary_tol_m))
