@@ -58,8 +58,10 @@ class SimConfig:
     480 and 960, so a tick is a whole number of physics steps.
     """
 
+    # Validated together by tests/test_sim_physics.py: dt 1/480 with 20 iterations keeps the
+    # frictionless drift at ~0.1-0.2 cm/cycle; dt 1/240 drifted 0.8 cm/cycle in a straight tube.
     dt: float = 1.0 / 480.0  # physics time step (s)
-    solver_iterations: int = 50
+    solver_iterations: int = 20
     control_rate_hz: float = 48.0
     max_time: float = 1200.0  # gait time limit (s)
     stall_cycles: int = 3  # stop when the middle segment gained < stall_progress in this many
