@@ -39,7 +39,10 @@ def one_run(args: tuple[int, float]) -> dict:
         n[0] += 1
 
     result = simulate(
-        TubeConfig(seed=seed, length=5.0), RobotModel(), GaitConfig(), SimConfig(max_time=max_time),
+        TubeConfig(seed=seed, length=5.0),
+        RobotModel(),
+        GaitConfig(),
+        SimConfig(max_time=max_time),
         count,
     )
     simulated = result.sim_time_s + result.start_time_s
