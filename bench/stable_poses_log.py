@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from proprioslam.contour import ContourConfig
 from proprioslam.evaluation.ground_truth import read_ground_truth
 from proprioslam.match import MatchConfig, match_consecutive
 from proprioslam.motion_model import estimate_motion
@@ -38,13 +39,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("log", type=Path)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--apex", default=ContourConfig.apex, help="spline | corners")
+    parser.add_argument("--centre", default=ContourConfig.centre, help="inflections | midpoints")
     args = parser.parse_args()
 
     start = time.perf_counter()
     run = read_run(args.log)
     motion = estimate_motion(run)
     rests = detect_rest_states(run, StablePoseConfig())
-    poses = detect_stable_poses(run, motion)
+    contour_cfg = ContourConfig(apex=args.apex, centre=args.centre)
+    poses = detect_stable_poses(run, motion, StablePoseConfig(), contour_cfg)
     cycle = float(run.gait.get("cycle_time_s", math.nan))
     cycles = run.duration_s / cycle if math.isfinite(cycle) else math.nan
     t_detect = time.perf_counter() - start
@@ -81,6 +85,7 @@ def main() -> None:
     out = {
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "log": str(args.log),
+        "contour": {"apex": args.apex, "centre": args.centre},
         "duration_s": run.duration_s,
         "gait_cycle_s": cycle,
         "gait_cycles": cycles,
