@@ -21,7 +21,6 @@ grows with the hand-overs (distance) and with how few anchors carried them.
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -90,7 +89,6 @@ class MotionEstimate:
     single: np.ndarray  # (N,) bool: one continuing reference point, heading held
     n_anchors: np.ndarray  # (N,) continuing reference points used for the pose
     fit_rms: np.ndarray  # (N,) m, residual of the pose fit (nan with < 2 anchors): slip shows
-    pose_cov: np.ndarray  # (N, 3, 3) covariance of (x, y, theta) in the world frame
     joint_noise_rad: float  # the joint-angle noise the covariance was propagated with
     n_warmup: int  # leading samples before the first reference point was active
     config: MotionModelConfig
@@ -99,6 +97,12 @@ class MotionEstimate:
     @property
     def n_reference_points(self) -> int:
         return len(self.reference_points)
+
+    def pose_covariance(self, i: int) -> np.ndarray:
+        """Covariance of the raw pose at sample ``i``: world-frame ``(x, y, theta)`` errors."""
+        if not 0 <= i < len(self.t):
+            raise ValueError(f"sample {i} outside 0..{len(self.t) - 1}")
+        return self._propagator.pose_covariance(i)
 
     def odometry(self, i0: int, i1: int) -> tuple[np.ndarray, np.ndarray]:
         """Pose of sample ``i1`` in the frame of sample ``i0`` and its 3x3 covariance.
@@ -141,11 +145,11 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     if sigma is None:
         sigma = estimate_joint_noise(q, active, cfg)
     prop = _Propagator(t, tr, body, float(sigma), cfg)
-    pose_cov = prop.forward()
+    prop.forward()
     return MotionEstimate(
         t=t, poses=poses, active=active, established=tr.established,
         reference_points=tr.reference_points, gap=gap, n_gaps=n_gaps, single=tr.single,
-        n_anchors=tr.n_anchors, fit_rms=tr.fit_rms, pose_cov=pose_cov,
+        n_anchors=tr.n_anchors, fit_rms=tr.fit_rms,
         joint_noise_rad=float(sigma), n_warmup=n_warmup, config=cfg, _propagator=prop,
     )  # fmt: skip
 
@@ -327,6 +331,12 @@ class _Propagator:
         self.active |= trace.established
         self.sigma2 = sigma * sigma
         self.cfg = cfg
+        k_fit = self.fit_set.sum(axis=1)
+        # samples whose step only carries the anchors' errors forward (no new world position,
+        # pose fitted from >= 2 anchors now and at the next sample): the pose rows may go stale
+        self.skippable = (trace.update_count.max(axis=1, initial=0) == 0) & (k_fit >= 2)
+        self.skippable[:-1] &= k_fit[1:] >= 2
+        self.skippable[-1] = False
         first = np.flatnonzero(self.active.any(axis=1))
         self.n_warmup = int(first[0]) if first.size else len(t)
         self.middle = (body.shape[1] + 1) // 2  # n_segments // 2 for n - 1 joints
@@ -343,10 +353,19 @@ class _Propagator:
             lmat[3:] = g.reshape(2 * k, -1)
         return self.sigma2 * lmat @ lmat.T, joints
 
-    def _step(self, i: int, cov: np.ndarray, joints: np.ndarray, base: int):
+    def _step(self, i: int, cov: np.ndarray, joints: np.ndarray, base: int, need_pose: bool):
         """Propagate from sample i - 1 to i. ``base`` = 3 (no clone) or 6 (with clone)."""
         cfg = self.cfg
         act, prev = self.active[i], self.active[i - 1]
+        if self.skippable[i] and not need_pose:
+            rows = base + 2 * np.searchsorted(joints, np.flatnonzero(act))
+            w = np.stack([rows, rows + 1], axis=1).ravel()
+            dist = float(np.hypot(*(self.poses[i, :2] - self.poses[i - 1, :2])))
+            if cfg.slip_sigma_m > 0 and dist > 0:
+                cov = cov.copy()
+                cov[w, w] += cfg.slip_sigma_m**2 * dist
+            keep = np.r_[np.arange(base), w]
+            return cov[np.ix_(keep, keep)], np.flatnonzero(act)
         counts = self.update_count[i]
         fit = np.flatnonzero(self.fit_set[i])
         upd = np.flatnonzero(counts > 0)
@@ -423,20 +442,18 @@ class _Propagator:
         cov = fmat @ cov @ fmat.T + self.sigma2 * (lmat @ lmat.T)
         return 0.5 * (cov + cov.T), new_joints
 
-    def forward(self) -> np.ndarray:
-        """Marginal pose covariance at every sample; stores checkpoints on the way."""
-        n = len(self.t)
-        out = np.zeros((n, 3, 3))
+    def forward(self) -> None:
+        """One pass over the log, storing checkpoints (with a fresh pose block) on the way."""
         cov, joints = self._initial()
         self.checkpoints[0] = (cov, joints)
-        for i in range(1, n):
-            cov, joints = self._step(i, cov, joints, 3)
-            out[i] = cov[:3, :3]
-            if i % self.cfg.checkpoint_every == 0:
+        every = self.cfg.checkpoint_every
+        for i in range(1, len(self.t)):
+            cov, joints = self._step(i, cov, joints, 3, need_pose=i % every == 0)
+            if i % every == 0:
                 self.checkpoints[i] = (cov, joints)
-        return out
 
     def _state_at(self, i0: int) -> tuple[np.ndarray, np.ndarray]:
+        """The state after sample ``i0`` with its pose block computed."""
         start = (i0 // self.cfg.checkpoint_every) * self.cfg.checkpoint_every
         cur = self._cursor
         if cur is not None and start <= cur[0] <= i0:
@@ -446,17 +463,20 @@ class _Propagator:
             cov, joints = self.checkpoints[start]
         while i < i0:
             i += 1
-            cov, joints = self._step(i, cov, joints, 3)
+            cov, joints = self._step(i, cov, joints, 3, need_pose=i == i0)
         self._cursor = (i0, cov, joints)
         return cov, joints
+
+    def pose_covariance(self, i: int) -> np.ndarray:
+        return self._state_at(i)[0][:3, :3].copy()
 
     def joint_pose_covariance(self, i0: int, i1: int) -> np.ndarray:
         """Covariance of the stacked pose errors ``[T_i0, T_i1]``, ``(6, 6)``."""
         cov, joints = self._state_at(i0)
         d = cov.shape[0]
         order = np.r_[0:3, 0:3, 3:d]  # duplicate the pose block as the clone
-        cov = copy.deepcopy(cov)[np.ix_(order, order)]
+        cov = cov[np.ix_(order, order)]
         for i in range(i0 + 1, i1 + 1):
-            cov, joints = self._step(i, cov, joints, 6)
+            cov, joints = self._step(i, cov, joints, 6, need_pose=i == i1)
         idx = np.r_[3:6, 0:3]
         return cov[np.ix_(idx, idx)]
