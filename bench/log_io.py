@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
@@ -28,7 +30,13 @@ from runlog_synth import synthetic_samples, synthetic_walls  # noqa: E402
 
 from proprioslam.evaluation.ground_truth import read_ground_truth  # noqa: E402
 from proprioslam.robot import RobotModel  # noqa: E402
-from proprioslam.runlog import RunWriter, read_run, run_info  # noqa: E402
+from proprioslam.runlog import (  # noqa: E402
+    TOPIC_JOINT_STATES,
+    RunWriter,
+    read_mcap,
+    read_run,
+    run_info,
+)
 
 DURATION_S = 420.0
 
@@ -70,6 +78,14 @@ def bench(rate_hz: float, repeat: int, folder: Path) -> dict:
     i_wall, _, _ = best_of(repeat, lambda: run_info(path))
     n = len(samples)
     assert run.n_samples == n and gt is not None
+    # Baseline for a load-independent comparison: json.loads per message (FACTS: ~50k msg/s).
+    datas = read_mcap(path, keep=[TOPIC_JOINT_STATES]).topics[TOPIC_JOINT_STATES].data
+
+    def baseline() -> np.ndarray:
+        msgs = [json.loads(d) for d in datas]
+        return np.array([[m["measured"], m["commanded"], m["mask"]] for m in msgs])
+
+    b_wall, b_cpu, _ = best_of(repeat, baseline)
     return {
         "control_rate_hz": rate_hz,
         "duration_s": DURATION_S,
@@ -81,6 +97,8 @@ def bench(rate_hz: float, repeat: int, folder: Path) -> dict:
         "read_run_s": round(r_wall, 3),
         "read_msgs_per_s": round(n / r_wall),
         "read_msgs_per_cpu_s": round(n / r_cpu),
+        "json_loads_baseline_msgs_per_s": round(n / b_wall),
+        "json_loads_baseline_msgs_per_cpu_s": round(n / b_cpu),
         "read_ground_truth_s": round(g_wall, 3),
         "info_s": round(i_wall, 3),
     }

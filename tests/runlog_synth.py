@@ -178,4 +178,10 @@ def bad_inputs(tmp: Path) -> dict[str, tuple[Path, str]]:
     cases["repeated"] = (raw_log(tmp / "rep.mcap", [*GOOD, js(4)]), "timestamps repeat")
     cases["no_messages"] = (raw_log(tmp / "none.mcap", []), "has no messages")
     cases["not_json"] = (raw_log(tmp / "junk.mcap", [*GOOD, b"{nope"]), "is not valid JSON")
+    # Damage inside the compressed chunk (the JSON payload region), footer intact.
+    spoiled = bytearray(data)
+    at = data.index(b"\x28\xb5\x2f\xfd")  # zstd frame magic: start of the chunk data
+    spoiled[at + 20 : at + 28] = b"\xff" * 8
+    (tmp / "corrupt.mcap").write_bytes(bytes(spoiled))
+    cases["corrupt"] = (tmp / "corrupt.mcap", "corrupt MCAP record")
     return cases

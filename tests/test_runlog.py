@@ -242,6 +242,7 @@ def test_strip_ground_truth_keeps_what_the_estimator_sees(log, tmp_path: Path) -
         "repeated",
         "no_messages",
         "not_json",
+        "corrupt",
     ],
 )
 def test_each_bad_input_has_its_one_line_message(case: str, tmp_path: Path) -> None:
