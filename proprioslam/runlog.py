@@ -371,14 +371,17 @@ def _format_numbers(
 def _strict_values(block: np.ndarray, decimals: int) -> np.ndarray:
     """Values of already validated ``[ -]d.ddd...`` numbers, block (M, k, width) uint8.
 
-    Each is built as an exact integer in float64 and divided once by 10**decimals, which is
+    Each is built as an exact integer (float32 holds every integer below 2**24, enough for
+    seven digits; float64 otherwise) and divided once by 10**decimals in float64, which is
     correctly rounded: it equals float() of the printed text.
     """
     m, k, width = block.shape
-    raw = block[..., 1:].astype(np.float64).reshape(m * k, width - 1)  # one strided copy
+    digits = block[..., 1:] - np.uint8(48)  # one strided copy; the '.' becomes 254
+    digits[..., 1] = 0
+    dtype = np.float32 if decimals + 1 <= 7 else np.float64
     powers = np.concatenate([[10.0**decimals, 0.0], 10.0 ** np.arange(decimals - 1, -1, -1)])
-    value = raw @ powers - 48.0 * powers.sum()
-    value /= 10.0**decimals
+    value = digits.reshape(m * k, width - 1).astype(dtype) @ powers.astype(dtype)
+    value = value.astype(np.float64) / 10.0**decimals
     value = value.reshape(m, k)
     return np.where(block[..., 0] == 45, -value, value)
 

@@ -103,6 +103,30 @@ def test_fixed_layout_rejects_what_json_rejects() -> None:
     assert out[0] == good[0] and out[1] is None and out[2] is None
 
 
+def test_fixed_layout_is_exact_against_json() -> None:
+    """Every parsed value equals float() of its text (the decimal the writer printed)."""
+    layout = runlog._joint_state_layout(39)
+    rng = np.random.default_rng(11)
+    values = rng.uniform(-9.9999994, 9.9999994, (400, 117))
+    values[0, :6] = [0.0, -0.0, 9.999999, -9.999999, 4e-7, -4e-7]
+    values[1] = np.round(rng.uniform(-1, 1, 117), 3)  # short decimals, trailing zeros
+    table = np.column_stack([np.arange(400), rng.integers(0, 10**9, 400), values])
+    msgs = layout.format_many(table)
+    assert all(m is not None for m in msgs)
+    rows = np.frombuffer(b"".join(msgs), dtype=np.uint8).reshape(400, layout.length)
+    ok, parsed = layout.parse(rows)
+    assert ok.all()
+    expected = np.array(
+        [
+            [d["timestamp"]["sec"], d["timestamp"]["nsec"], *d["measured"], *d["commanded"]]
+            + d["mask"]
+            for d in map(json.loads, msgs)
+        ]
+    )
+    assert np.array_equal(parsed, expected)
+    assert np.abs(parsed[:, 2:] - values).max() <= 5e-7 + 1e-12
+
+
 def test_values_too_wide_for_the_fixed_layout_fall_back_to_plain_json(tmp_path: Path) -> None:
     q = np.full(ROBOT.n_joints, 0.5)
     q[3] = 12.345678  # |q| >= 10 does not fit "%9.6f": written as plain JSON
