@@ -912,11 +912,12 @@ def read_mcap(
         if tm.first_ns is None:
             tm.first_ns = log_time
         tm.last_ns = log_time
-        if tm.kept:
-            tm.log_time.append(log_time)
-            tm.data.append(bytes(mv[off + 22 : off + length]))
+        if tm.kept:  # a message outside chunks (unchunked files from other writers)
+            payload = np.frombuffer(bytes(mv[off + 22 : off + length]), dtype=np.uint8)
+            tm.blocks.append(payload[None, :])
+            tm.block_times.append(np.array([log_time], dtype=np.uint64))
             if keep_all:
-                contents.order.append((tm.topic, len(tm.data) - 1))
+                contents.order.append((tm.topic, len(tm.blocks) - 1))
                 tm.publish_time.append(pub_time)
                 tm.sequence.append(seq)
 

@@ -83,6 +83,7 @@ def raw_log(
     schema: str = "proprioslam.JointState",
     topic: str = "/joint_states",
     finish: bool = True,
+    chunked: bool = True,
 ) -> Path:
     """An MCAP written with the plain mcap Writer: any content, including bad content."""
     if metadata is None:
@@ -92,7 +93,12 @@ def raw_log(
             "prior": {"width_min": "0.4", "width_max": "0.45"},
         }
     with open(path, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
+        w = Writer(
+            f,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL,
+            use_chunking=chunked,
+        )
         w.start()
         for name, record in metadata.items():
             w.add_metadata(name, record)

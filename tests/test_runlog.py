@@ -283,6 +283,13 @@ def test_good_raw_log_reads(tmp_path: Path) -> None:
     assert run.n_samples == 5 and np.all(run.measured == 0.1) and run.t.tolist() == [0, 1, 2, 3, 4]
 
 
+def test_unchunked_log_from_another_writer_reads(tmp_path: Path) -> None:
+    run = read_run(raw_log(tmp_path / "flat.mcap", GOOD, chunked=False))
+    assert run.n_samples == 5 and np.all(run.commanded == 0.2)
+    copy = runlog.strip_ground_truth(tmp_path / "flat.mcap", tmp_path / "copy.mcap")
+    assert np.array_equal(read_run(copy).t, run.t)
+
+
 def test_truncated_file_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
     samples = write_log(tmp_path / "t.mcap", duration=6.0, rate=48.0)
     data = (tmp_path / "t.mcap").read_bytes()
