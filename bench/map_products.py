@@ -3,7 +3,9 @@
 Usage: .venv/bin/python bench/map_products.py LOG.mcap [LOG.mcap ...] [--json OUT.json]
 
 Runs the whole reconstruction (``proprioslam.pipeline.run``) on each log and prints raw vs
-optimised map figures against the log's ground truth, plus the time of the map stages.
+optimised map figures against the log's ground truth, plus the time of the map stages. The
+"true nodes" column re-places the same stored footprints and contacts by the ground-truth
+node poses: what the map stage gives when the pose graph is exact (its own error budget).
 """
 
 from __future__ import annotations
@@ -21,6 +23,29 @@ KEYS = (
     "coverage",
     "deviation",
 )
+
+
+def true_node_metrics(res) -> dict[str, float]:
+    """Map figures with the stored map re-placed by the ground-truth node poses."""
+    from proprioslam.contact import place_contacts
+    from proprioslam.evaluation.ground_truth import read_ground_truth
+    from proprioslam.evaluation.map_metrics import map_metrics, to_frame
+    from proprioslam.evaluation.metrics import associate
+    from proprioslam.robot import footprint_corners, relative
+    from proprioslam.self_occupancy import free_space, place_self_occupancy
+
+    gt = read_ground_truth(res.run.path)
+    robot = res.run.robot
+    gt_robot = gt.segment_poses[:, robot.middle, :]
+    origin = associate(res.run.t[:1], gt.t, gt_robot).gt[0]
+    nodes = relative(origin, associate(res.run.t[res.node_samples], gt.t, gt_robot).gt)
+    free = to_frame(
+        origin,
+        free_space(place_self_occupancy(res.self_occupancy, nodes), res.config.self_occupancy),
+    )
+    contacts = to_frame(origin, points=place_contacts(res.contacts, nodes))
+    body = footprint_corners(gt.segment_poses, robot.segment_length, robot.segment_width)
+    return map_metrics(free, contacts, gt.walls[0], gt.walls[1], body).to_dict()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,13 +68,15 @@ def main(argv: list[str] | None = None) -> int:
         for k in KEYS:
             for est in ("raw", "optimised"):
                 row[f"{k}_{est}"] = ev.get(f"{k}_{est}")
+        for k, v in true_node_metrics(res).items():
+            row[f"{k}_true_nodes"] = v
         for k in ("self_occupancy", "contacts", "occupancy_grid", "evaluation"):
             row[f"timing_{k}_s"] = round(res.timing_s.get(k, float("nan")), 2)
         rows.append(row)
         print(f"{log}: {row['duration_s']:.0f} s, {row['n_contacts']} contacts")
         for k in KEYS:
-            raw, opt = row[f"{k}_raw"], row[f"{k}_optimised"]
-            print(f"  {k:22s} raw {raw:8.4f}  optimised {opt:8.4f}")
+            raw, opt, true = row[f"{k}_raw"], row[f"{k}_optimised"], row[f"{k}_true_nodes"]
+            print(f"  {k:22s} raw {raw:8.4f}  optimised {opt:8.4f}  true nodes {true:8.4f}")
         print(
             f"  termination error raw {row['termination_error_raw_m']:.3f} m, "
             f"optimised {row['termination_error_optimised_m']:.3f} m; "
