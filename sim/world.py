@@ -16,6 +16,7 @@ product Bullet uses.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import math
 import os
 import sys
@@ -134,6 +135,9 @@ def _quiet_stdout() -> Iterator[None]:
             os.dup2(devnull.fileno(), 1)
         yield
     finally:
+        with contextlib.suppress(OSError, AttributeError, ValueError):
+            libc = ctypes.CDLL(None)  # flush C's stdout buffer into /dev/null, not later
+            libc.fflush(ctypes.c_void_p.in_dll(libc, "stdout"))
         os.dup2(saved, 1)
         os.close(saved)
 
