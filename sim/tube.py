@@ -248,20 +248,41 @@ def _curvature(cfg: TubeConfig, rng: np.random.Generator, s: np.ndarray) -> np.n
     return kappa
 
 
+def _integrate(s: np.ndarray, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Heading and centreline from curvature; heading is linear between samples, so each step
+    is an exact circular arc (chord = ds sinc)."""
+    ds = np.diff(s)
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+    mid_heading = 0.5 * (heading[1:] + heading[:-1])
+    chord = ds * np.sinc(np.diff(heading) / (2.0 * np.pi))
+    steps = np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1) * chord[:, None]
+    return heading, np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+
+
+def _comes_near_itself(cfg: TubeConfig, s: np.ndarray, centre: np.ndarray) -> bool:
+    """True if parts of the tube far apart along it come close in the plane: their walls (and
+    the SDF's 0.16 m band around them) would overlap."""
+    clearance = cfg.width_max + 2 * 0.16 + 0.1
+    pairs = cKDTree(centre).query_pairs(clearance, output_type="ndarray")
+    if len(pairs) == 0:
+        return False
+    far_along = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 2.0 * clearance + np.pi * clearance
+    return bool(far_along.any())
+
+
 def generate_tube(cfg: TubeConfig) -> Tube:
     """Generate the tube for ``cfg`` (deterministic in ``cfg.seed``)."""
     rng = np.random.default_rng(cfg.seed)
     total = cfg.entrance_canal_length + cfg.length
     n = int(round(total / _DS)) + 1
     s = np.linspace(0.0, total, n)
-    kappa = _curvature(cfg, rng, s)
-    ds = np.diff(s)
-    heading = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
-    mid_heading = 0.5 * (heading[1:] + heading[:-1])
-    # Heading is linear between samples: each step is an exact circular arc (chord = ds sinc).
-    chord = ds * np.sinc(np.diff(heading) / (2.0 * np.pi))
-    steps = np.stack([np.cos(mid_heading), np.sin(mid_heading)], axis=-1) * chord[:, None]
-    centre = np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+    for _attempt in range(100):  # redraw the bends until the tube stays clear of itself
+        kappa = _curvature(cfg, rng, s)
+        heading, centre = _integrate(s, kappa)
+        if not _comes_near_itself(cfg, s, centre):
+            break
+    else:
+        raise ValueError("could not draw a tube that stays clear of itself: turn less")
 
     # Width and roughness fade in over 1 m after the canal (smoothstep), so the canal is calm.
     u = np.clip((s - cfg.entrance_canal_length) / 1.0, 0.0, 1.0)

@@ -117,3 +117,13 @@ def test_bad_config_is_rejected() -> None:
         TubeConfig(roughness_amplitude=0.03)
     with pytest.raises(ValueError, match="width_min"):
         TubeConfig(width_min=0.5, width_max=0.4)
+
+
+def test_tube_never_comes_near_itself_even_with_heavy_turning() -> None:
+    from scipy.spatial import cKDTree
+
+    for seed in range(10):
+        tube = generate_tube(TubeConfig(seed=seed, turn_max_deg=170.0, straight_max=0.2))
+        pairs = cKDTree(tube.centreline).query_pairs(0.87, output_type="ndarray")
+        gap = np.abs(tube.s[pairs[:, 0]] - tube.s[pairs[:, 1]]) if len(pairs) else np.zeros(1)
+        assert gap.max() < 2 * 0.87 + np.pi * 0.87
