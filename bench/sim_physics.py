@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/sim_physics.py progress      # progress/cycle, straight and curved
     .venv/bin/python bench/sim_physics.py friction      # wall-friction table: progress, slip
+    .venv/bin/python bench/sim_physics.py frictionless  # wall + floor friction 0: no progress
     .venv/bin/python bench/sim_physics.py completion --seeds 0 1 2   # 20 m tubes completed
 
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
@@ -106,6 +107,18 @@ def friction(args) -> dict:
     return {"cycles_per_run": args.cycles, "radius_m": args.radius, "width_m": 0.42, "rows": rows}
 
 
+def frictionless(args) -> dict:
+    """Wall and floor friction 0: net progress per cycle must be ~0 (no hidden friction)."""
+    sim = SimConfig(max_time=args.cycles * CYCLE)
+    rows = {}
+    for name, radius in [("straight_W0.42", math.inf), ("arc_R3_W0.42", 3.0)]:
+        length = 12.0
+        tube = arc_tube(length, radius, 0.42, TubeConfig(wall_friction=0.0, floor_friction=0.0))
+        rows[name] = _run_tube(tube, sim, tail_s=_centred_tail(length))
+        print(name, np.round(rows[name]["progress_per_cycle_m"], 4), flush=True)
+    return {"cycles_per_run": args.cycles, "rows": rows}
+
+
 def completion(args) -> dict:
     """Full default 20 m tubes: does the snake reach the end? (one run per seed)."""
     prior = _load().get("completion", {}).get("runs", {})
@@ -173,11 +186,14 @@ def main() -> None:
     b = sub.add_parser("friction")
     b.add_argument("--cycles", type=int, default=3)
     b.add_argument("--radius", type=float, default=math.inf, help="inf: straight tube")
+    f = sub.add_parser("frictionless")
+    f.add_argument("--cycles", type=int, default=3)
     c = sub.add_parser("completion")
     c.add_argument("--seeds", type=int, nargs="+", required=True)
     c.add_argument("--max-time", type=float, default=900.0)
     args = ap.parse_args()
-    data = {"progress": progress, "friction": friction, "completion": completion}[args.what](args)
+    table = {"progress": progress, "friction": friction, "frictionless": frictionless}
+    data = {**table, "completion": completion}[args.what](args)
     _save(args.what, data)
 
 
