@@ -32,6 +32,7 @@ from proprioslam.robot import RobotModel, relative, transform_points, wrap_angle
 __all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion"]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
+_ein = np.einsum
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class MotionModelConfig:
     neighbourhood: int = 4  # +-k joints that must be stable around a reference point
     mask_threshold: float = 0.98  # the control mask at the joint must be at least this
     min_hold: int = 5  # samples both conditions must hold before a joint is activated
+    max_average: int = 24  # samples a new reference point's world position is averaged over
     joint_noise_rad: float | None = None  # white joint-angle noise; None: estimate from data
     joint_noise_floor_rad: float = 1e-4  # lower bound of the estimate (encoder resolution)
     slip_sigma_m: float = 0.005  # each anchor's drift, metres per sqrt(metre travelled)
@@ -53,8 +55,10 @@ class MotionModelConfig:
     checkpoint_every: int = 256  # samples between stored covariance states (odometry restarts)
 
     def __post_init__(self) -> None:
-        if self.window < 2 or self.min_hold < 1 or self.neighbourhood < 0:
-            raise ValueError("window must be >= 2, min_hold >= 1 and neighbourhood >= 0")
+        if self.window < 2 or self.min_hold < 1 or self.neighbourhood < 0 or self.max_average < 1:
+            raise ValueError(
+                "window must be >= 2, min_hold and max_average >= 1, neighbourhood >= 0"
+            )
         for name in ("variance_threshold", "checkpoint_every"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"motion model {name} must be positive")
@@ -135,7 +139,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     active = detect_reference_points(q, run.mask, cfg)
     body = robot.joint_positions(q)  # (N, J, 2)
 
-    tr = _trace(t, body, active)
+    tr = _trace(t, body, active, cfg.max_average)
     poses, gap = tr.poses, tr.gap
     any_active = np.flatnonzero(active.any(axis=1))
     n_warmup = int(any_active[0]) if any_active.size else len(t)
@@ -192,14 +196,16 @@ class _Trace:
     update_count: np.ndarray  # (N, J) int: c > 0 where a world position took its c-th sample
     established: np.ndarray  # (N, J) bool
     reference_points: list[ReferencePoint]
+    active: np.ndarray  # (N, J) bool: the reference points the trace ran on
 
 
-def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray) -> _Trace:
+def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int) -> _Trace:
     """The sequential part: poses from established anchors, world positions for new ones.
 
     A reference point activated while others carry the pose is *tentative*: its world position
-    is the running mean of ``pose_i * body_i`` over the samples it is active beside the
-    established ones (the hold of a concertina cycle), which averages out joint noise; it is
+    is the running mean of ``pose_i * body_i`` over the first ``max_average`` samples it is
+    active beside the established ones (the hold of a concertina cycle), which averages out
+    joint noise; it is
     promoted to *established* (used in the fit, position frozen) as soon as an established point
     drops out or fewer than two remain. With no established anchor a new point is established
     at once.
@@ -225,6 +231,8 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray) -> _Trace:
         est = established & act
         tent = ~established & prev & act
         if tent.any() and ((established & dropped).any() or est.sum() < 2):
+            for j in np.flatnonzero(tent):  # frozen from now on
+                open_refs[int(j)].xy = world[j].copy()
             est |= tent
             established |= tent
             count[tent] = 0
@@ -250,6 +258,7 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray) -> _Trace:
         for j in np.flatnonzero(dropped):
             ref = open_refs.pop(int(j))
             ref.i_off, ref.t_off = i - 1, float(t[i - 1])
+            ref.xy = world[j].copy()
         world[dropped] = np.nan
         established[dropped] = False
         count[dropped] = 0
@@ -261,18 +270,18 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray) -> _Trace:
             ref = ReferencePoint(int(j), float(t[i]), float(t[-1]), np.zeros(2), i, n - 1)
             open_refs[int(j)] = ref
             refs.append(ref)
-        upd = tent | fresh
+        upd = (tent & (count < max_average)) | fresh
         if upd.any():
             count[upd] += 1
             c = count[upd][:, None]
             world[upd] += (transform_points(pose, body[i, upd]) - world[upd]) / c
             update_count[i, upd] = count[upd]
-            for j in np.flatnonzero(upd):
-                open_refs[int(j)].xy = world[j].copy()
         established_all[i] = established & act
         prev = act
+    for j, ref in open_refs.items():
+        ref.xy = world[j].copy()
     return _Trace(poses, gap, single, n_anchors, fit_rms, fit_set, update_count,
-                  established_all, refs)  # fmt: skip
+                  established_all, refs, active)  # fmt: skip
 
 
 def _count_runs(flags: np.ndarray) -> int:
@@ -327,8 +336,7 @@ class _Propagator:
     def __init__(self, t, trace: _Trace, body, sigma: float, cfg: MotionModelConfig) -> None:
         self.t, self.poses, self.body = t, trace.poses, body
         self.fit_set, self.update_count = trace.fit_set, trace.update_count
-        self.active = trace.update_count > 0
-        self.active |= trace.established
+        self.active = trace.active
         self.sigma2 = sigma * sigma
         self.cfg = cfg
         k_fit = self.fit_set.sum(axis=1)
@@ -439,7 +447,10 @@ class _Propagator:
                 keepw = (c[was] - 1.0) / c[was]
                 fmat[rows[was], old_rows] += keepw
                 fmat[rows[was] + 1, old_rows + 1] += keepw
-        cov = fmat @ cov @ fmat.T + self.sigma2 * (lmat @ lmat.T)
+        # c_einsum, not BLAS: for these small matrices OpenBLAS's threads only cost time (4x
+        # slower on a loaded 2-core machine, measured)
+        cov = _ein("ik,jk->ij", _ein("ij,jk->ik", fmat, cov), fmat)
+        cov += self.sigma2 * _ein("ik,jk->ij", lmat, lmat)
         return 0.5 * (cov + cov.T), new_joints
 
     def forward(self) -> None:
@@ -478,5 +489,7 @@ class _Propagator:
         cov = cov[np.ix_(order, order)]
         for i in range(i0 + 1, i1 + 1):
             cov, joints = self._step(i, cov, joints, 6, need_pose=i == i1)
+        rest = np.r_[0:3, 6 : cov.shape[0]]  # drop the clone: the state at i1, for the next call
+        self._cursor = (i1, cov[np.ix_(rest, rest)], joints)
         idx = np.r_[3:6, 0:3]
         return cov[np.ix_(idx, idx)]

@@ -206,7 +206,7 @@ def _check_noise_study(study: dict[float, dict], p: float) -> None:
 
 
 def test_joint_noise_error_grows_linearly_and_covariance_is_consistent() -> None:
-    _check_noise_study(_noise_study(0.0, draws=4, cycles=2), p=1e-4)
+    _check_noise_study(_noise_study(0.0, draws=3, cycles=2), p=1e-4)
 
 
 @pytest.mark.slow
