@@ -132,6 +132,8 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     robot: RobotModel = run.robot
     t = np.asarray(run.t, dtype=float)
     q = np.asarray(run.measured, dtype=float)
+    if len(t) == 0:
+        raise ValueError("the run has no joint-state samples")
     if q.ndim != 2 or q.shape != (len(t), robot.n_joints):
         raise ValueError(
             f"measured angles {q.shape} do not match {len(t)} samples x {robot.n_joints} joints"

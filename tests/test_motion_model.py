@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -220,3 +221,47 @@ def test_bad_shapes_are_rejected() -> None:
     s.run.measured = s.run.measured[:, :-1]
     with pytest.raises(ValueError, match="do not match"):
         estimate_motion(s.run)
+
+
+def test_short_runs() -> None:
+    s = make_concertina(cycles=1)
+    one = type(s.run)(**{**vars(s.run), "t": s.run.t[:1], "measured": s.run.measured[:1]})
+    one.mask = s.run.mask[:1]
+    est = estimate_motion(one)
+    np.testing.assert_array_equal(est.poses, np.zeros((1, 3)))
+    assert est.odometry(0, 0)[1].shape == (3, 3)
+    empty = type(s.run)(**{**vars(s.run), "t": s.run.t[:0], "measured": s.run.measured[:0]})
+    empty.mask = s.run.mask[:0]
+    with pytest.raises(ValueError, match="no joint-state samples"):
+        estimate_motion(empty)
+
+
+DEMO = Path(__file__).resolve().parents[1] / "logs" / "demo.mcap"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DEMO.exists(), reason="logs/demo.mcap not bundled")
+def test_demo_log_against_ground_truth() -> None:
+    """The bundled simulated run: termination error and reference-point precision (bench has
+    the full figures: bench/motion_model_sim.py)."""
+    from proprioslam.evaluation.ground_truth import read_ground_truth
+    from proprioslam.evaluation.metrics import associate, path_length, termination_error
+    from proprioslam.runlog import read_run
+
+    run = read_run(DEMO)
+    gt = read_ground_truth(DEMO)
+    est = estimate_motion(run)
+    assoc = associate(run.t, gt.t, gt.segment_poses[:, run.robot.middle])
+    term = termination_error(est.poses[assoc.index], assoc.gt)
+    assert term < 0.02 * path_length(assoc.gt)  # measured 0.34 %
+    assert est.n_gaps == 0
+    # an active reference point's joint barely moves in the world while it is active
+    th = gt.segment_poses[:, :-1, 2]
+    half = 0.5 * run.robot.segment_length
+    jw = gt.segment_poses[:, :-1, :2] - half * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    gi = np.clip(np.searchsorted(gt.t, run.t), 0, len(gt.t) - 1)
+    slips = [
+        np.linalg.norm(jw[gi[r.i_off], r.joint] - jw[gi[r.i_on], r.joint])
+        for r in est.reference_points
+    ]
+    assert np.median(slips) < 0.003  # measured 0.7 mm
