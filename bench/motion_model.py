@@ -5,7 +5,8 @@ Usage: .venv/bin/python bench/motion_model.py [LOG ...] [--cycles N] [--repeat R
 
 Without a log it times the synthetic kinematic concertina of the tests (1 deg joint noise);
 with logs it times them too. Stages: reference-point detection (vectorised), the sequential
-pose trace, the covariance pass (checkpoints), and odometry between consecutive 10 s nodes.
+pose trace, and the covariance replay giving odometry between consecutive 10 s nodes (what the
+pipeline asks for, in time order: one pass over the log).
 Reports the best of ``--repeat`` runs (the machine is shared).
 """
 
@@ -51,14 +52,12 @@ def time_run(run, cfg: MotionModelConfig, repeat: int) -> dict:
         sigma = estimate_joint_noise(run.measured, active, cfg)
         prop = _Propagator(np.asarray(run.t), tr, body, sigma, cfg)
         prop.forward()
-        times["covariance_pass"] = time.perf_counter() - t0
         step = max(int(round(10.0 / np.median(np.diff(run.t)))), 1)
         nodes = list(range(0, n, step)) + [n - 1]
-        t0 = time.perf_counter()
         for a, b in zip(nodes[:-1], nodes[1:], strict=True):
             if b > a:
                 prop.joint_pose_covariance(a, b)
-        times["odometry_all_nodes"] = time.perf_counter() - t0
+        times["covariance_odometry_10s_nodes"] = time.perf_counter() - t0
         times["total"] = sum(times.values())
         for k, v in times.items():
             best[k] = min(best.get(k, math.inf), v)

@@ -16,7 +16,9 @@ the stored world positions of the active reference points, driven by white joint
 anchor with the distance travelled (``slip_sigma_m``: anchors creep), and random walks of the
 held pose during gaps / of the held heading with one anchor. Odometry between two samples clones
 the pose error at the first one and propagates to the second, so the relative-pose covariance
-grows with the hand-overs (distance) and with how few anchors carried them.
+grows with the hand-overs (distance) and with how few anchors carried them. The propagation
+runs on demand (checkpoints every ``checkpoint_every`` samples; calls in time order cost one
+pass over the log in all).
 """
 
 from __future__ import annotations
@@ -456,27 +458,31 @@ class _Propagator:
         return 0.5 * (cov + cov.T), new_joints
 
     def forward(self) -> None:
-        """One pass over the log, storing checkpoints (with a fresh pose block) on the way."""
-        cov, joints = self._initial()
-        self.checkpoints[0] = (cov, joints)
+        """Start the replay: the state at sample 0. Later states are computed on demand."""
+        self.checkpoints[0] = self._initial()
+
+    def _advance(self, i: int, cov: np.ndarray, joints: np.ndarray, base: int, target: int):
+        """Step from sample ``i`` to ``target``, storing checkpoints passed on the way."""
         every = self.cfg.checkpoint_every
-        for i in range(1, len(self.t)):
-            cov, joints = self._step(i, cov, joints, 3, need_pose=i % every == 0)
-            if i % every == 0:
-                self.checkpoints[i] = (cov, joints)
+        while i < target:
+            i += 1
+            at_checkpoint = i % every == 0 and i not in self.checkpoints
+            cov, joints = self._step(i, cov, joints, base, need_pose=i == target or at_checkpoint)
+            if at_checkpoint:
+                rest = np.r_[0:3, base : cov.shape[0]]  # without a clone
+                self.checkpoints[i] = (cov[np.ix_(rest, rest)], joints)
+        return cov, joints
 
     def _state_at(self, i0: int) -> tuple[np.ndarray, np.ndarray]:
         """The state after sample ``i0`` with its pose block computed."""
-        start = (i0 // self.cfg.checkpoint_every) * self.cfg.checkpoint_every
+        start = max(c for c in self.checkpoints if c <= i0)
         cur = self._cursor
         if cur is not None and start <= cur[0] <= i0:
             i, cov, joints = cur
         else:
             i = start
             cov, joints = self.checkpoints[start]
-        while i < i0:
-            i += 1
-            cov, joints = self._step(i, cov, joints, 3, need_pose=i == i0)
+        cov, joints = self._advance(i, cov, joints, 3, i0)
         self._cursor = (i0, cov, joints)
         return cov, joints
 
@@ -488,9 +494,7 @@ class _Propagator:
         cov, joints = self._state_at(i0)
         d = cov.shape[0]
         order = np.r_[0:3, 0:3, 3:d]  # duplicate the pose block as the clone
-        cov = cov[np.ix_(order, order)]
-        for i in range(i0 + 1, i1 + 1):
-            cov, joints = self._step(i, cov, joints, 6, need_pose=i == i1)
+        cov, joints = self._advance(i0, cov[np.ix_(order, order)], joints, 6, i1)
         rest = np.r_[0:3, 6 : cov.shape[0]]  # drop the clone: the state at i1, for the next call
         self._cursor = (i1, cov[np.ix_(rest, rest)], joints)
         idx = np.r_[3:6, 0:3]
