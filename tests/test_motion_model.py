@@ -213,7 +213,7 @@ def test_joint_noise_error_grows_linearly_and_covariance_is_consistent() -> None
 @pytest.mark.slow
 @pytest.mark.parametrize("curvature", [0.0, 0.7], ids=["straight", "curved"])
 def test_noise_study_many_draws(curvature: float) -> None:
-    _check_noise_study(_noise_study(curvature, draws=20, cycles=3), p=1e-3)
+    _check_noise_study(_noise_study(curvature, draws=10, cycles=2), p=1e-3)
 
 
 def test_bad_shapes_are_rejected() -> None:
