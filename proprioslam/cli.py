@@ -157,6 +157,7 @@ def sweep_command(
     from rich.table import Table
 
     from proprioslam.sweep import SweepError, make_grid, parse_values, run_sweep, summarise
+    from sim.experiment import record_and_map  # lazily: only `record` and `sweep` run physics
 
     try:
         if jobs < 1:
@@ -177,7 +178,7 @@ def sweep_command(
             if row.get("status") != "ok":
                 bar.console.print(f"run {row['value']:g} seed {row['seed']}: {row['status']}")
 
-        rows = run_sweep(specs, out, jobs=jobs, progress=advance)
+        rows = run_sweep(specs, out, jobs=jobs, run_one=record_and_map, progress=advance)
     table = Table(title=f"termination error (m) by {param}")
     for col in ("value", "runs", "failed", "raw median [q1, q3]", "optimised median [q1, q3]"):
         table.add_column(col, justify="right")

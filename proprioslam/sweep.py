@@ -7,8 +7,9 @@ interrupted sweep resumes where it stopped. `results.csv` (one row a run) is rew
 atomically as runs finish, and a box plot per swept parameter shows the raw and optimised
 termination error per value, like the paper's Fig. 10.
 
-The sweep core takes the "run one" function as an argument, so it is tested without physics;
-the real one, `record_and_map`, imports `sim` lazily because only it runs simulations.
+The sweep core takes the "run one" function as an argument, so it is tested without physics
+and never imports `sim` itself (DESIGN.md layering); the real one, `sim.experiment.record_and_map`,
+is handed in by the CLI.
 """
 
 from __future__ import annotations
@@ -100,53 +101,8 @@ def make_grid(
     return [RunSpec(parameter, float(v), int(s), float(length)) for s in seeds for v in values]
 
 
-# ---------------------------------------------------------------------------- one run
-def record_and_map(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
-    """The real run: simulate the spec into `run.mcap`, then map it into `map/`.
-
-    A complete `run.mcap` (the recorder renames it into place on close) is reused, so a sweep
-    interrupted while mapping does not simulate again.
-    """
-    from proprioslam.pipeline import run as map_run
-    from proprioslam.pipeline import write_outputs
-    from proprioslam.robot import RobotModel
-    from sim.gait import GaitConfig
-    from sim.recorder import record
-    from sim.tube import TubeConfig
-    from sim.world import SimConfig
-
-    section, field_name = PARAMETERS[spec.parameter]
-    tube_kw: dict[str, Any] = {"seed": spec.seed, "length": spec.length}
-    robot_kw: dict[str, Any] = {}
-    (tube_kw if section == "tube" else robot_kw)[field_name] = spec.value
-    log = run_dir / "run.mcap"
-    sim_info: dict[str, Any] = {}
-    if not log.is_file():
-        _, result = record(
-            log,
-            TubeConfig(**tube_kw),
-            RobotModel(**robot_kw),
-            GaitConfig(),
-            SimConfig(seed=spec.seed),
-            force=True,  # a leftover NAME.partial from an interrupted sweep is replaced
-            command_line=["proprioslam", "sweep", f"({spec.name})"],
-        )
-        sim_info = {
-            k if k.startswith("sim_") else f"sim_{k}": v
-            for k, v in result.to_dict().items()
-            if not isinstance(v, list)
-        }
-        _write_json(run_dir / "sim.json", sim_info)
-    elif (run_dir / "sim.json").is_file():
-        sim_info = json.loads((run_dir / "sim.json").read_text())
-    result = map_run(log)
-    write_outputs(result, run_dir / "map", force=True)
-    report = json.loads((run_dir / "map" / "report.json").read_text())
-    return {**report, **sim_info}
-
-
 # ---------------------------------------------------------------------------- the core
-def _write_json(path: Path, data: Any) -> None:
+def write_json(path: Path, data: Any) -> None:
     _atomic_write(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
@@ -195,7 +151,7 @@ def execute(run_one: RunOne, spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         "wall_time_s": time.perf_counter() - start,
         **flatten_report(figures),
     }
-    _write_json(run_dir / ROW_FILE, row)
+    write_json(run_dir / ROW_FILE, row)
     return row
 
 
@@ -267,7 +223,7 @@ def run_sweep(
     out: str | Path,
     *,
     jobs: int = 1,
-    run_one: RunOne = record_and_map,
+    run_one: RunOne,
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
     """Run every spec not yet complete in `jobs` worker processes; return all rows.
@@ -279,7 +235,7 @@ def run_sweep(
         raise SweepError(f"--jobs must be at least 1, got {jobs}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "sweep.json", {"runs": [asdict(s) for s in specs], "n_runs": len(specs)})
+    write_json(out / "sweep.json", {"runs": [asdict(s) for s in specs], "n_runs": len(specs)})
     rows: list[dict[str, Any] | None] = [None] * len(specs)
     pending: list[int] = []
     done = 0

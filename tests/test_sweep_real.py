@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import time
 from pathlib import Path
 
 import pytest
@@ -42,10 +41,15 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
     assert rows[0]["n_samples"] != rows[2]["n_samples"] or (
         rows[0]["termination_error_raw_m"] != rows[2]["termination_error_raw_m"]
     )
-    # Resume: nothing is simulated again, the table is unchanged.
-    start = time.perf_counter()
+    # Resume: nothing is simulated or mapped again, the table is unchanged.
+    logs = sorted((out / "runs").glob("*/run.mcap"))
+    stamps = [
+        (p.stat().st_mtime_ns, (p.parent / "map" / "report.json").stat().st_mtime_ns) for p in logs
+    ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert time.perf_counter() - start < 20.0
+    assert stamps == [
+        (p.stat().st_mtime_ns, (p.parent / "map" / "report.json").stat().st_mtime_ns) for p in logs
+    ]
     with open(out / "results.csv", newline="") as fh:
         assert list(csv.DictReader(fh)) == rows
