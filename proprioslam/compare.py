@@ -339,7 +339,7 @@ def comparison_table(runs: Sequence[RunOutputs]) -> Any:
     table = Table(title="report figures", show_lines=False)
     # Figure names stay whole (they are what the reader looks up); run names fold instead.
     width = max((len(k) for k in keys), default=6)
-    table.add_column("figure", style="bold", no_wrap=True, min_width=min(width, 32))
+    table.add_column("figure", style="bold", no_wrap=True, min_width=min(width, 32), max_width=32)
     for r in runs:
         table.add_column(r.name, justify="right", overflow="fold")
     for key, cells in zip(keys, rows, strict=True):
