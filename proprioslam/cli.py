@@ -200,43 +200,63 @@ def sweep_command(
 @app.command("record")
 def record_command(
     out: Path = typer.Option(..., "--out", "-o", help="Run log to write (.mcap)."),
-    seed: int = typer.Option(0, "--seed", help="Tube seed (the random tube generator)."),
-    length: float = typer.Option(20.0, "--length", help="Random tube length after the canal (m)."),
+    seed: int | None = typer.Option(None, "--seed", help="Tube seed (the random tube generator)."),
+    length: float | None = typer.Option(
+        None, "--length", help="Random tube length after the canal (m)."
+    ),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing log."),
-    canal_length: float = typer.Option(7.0, "--canal-length", help="Entrance canal (m)."),
-    turn_max_deg: float = typer.Option(60.0, "--turn-max-deg", help="Largest turn of one bend."),
-    bend_length: float = typer.Option(3.0, "--bend-length", help="Length of a bend (m)."),
-    min_radius: float = typer.Option(1.5, "--min-radius", help="Smallest centreline radius (m)."),
-    straight_max: float = typer.Option(1.5, "--straight-max", help="Longest straight (m)."),
-    width_min: float = typer.Option(0.40, "--width-min", help="Tube width lower bound (m)."),
-    width_max: float = typer.Option(0.45, "--width-max", help="Tube width upper bound (m)."),
-    roughness: float = typer.Option(0.005, "--roughness", help="Wall bump amplitude (m)."),
-    roughness_wavelength: float = typer.Option(
-        0.6, "--roughness-wavelength", help="Wall bump wavelength (m)."
+    canal_length: float | None = typer.Option(None, "--canal-length", help="Entrance canal (m)."),
+    turn_max_deg: float | None = typer.Option(
+        None, "--turn-max-deg", help="Largest turn of one bend."
     ),
-    wall_friction: float = typer.Option(0.9, "--wall-friction", help="Wall friction coefficient."),
-    floor_friction: float = typer.Option(0.001, "--floor-friction", help="Floor friction."),
-    segments: int = typer.Option(40, "--segments", help="Number of snake segments n."),
-    segment_length: float = typer.Option(0.15, "--segment-length", help="Segment length L (m)."),
-    segment_width: float = typer.Option(0.05, "--segment-width", help="Segment width W (m)."),
-    segment_height: float = typer.Option(0.05, "--segment-height", help="Segment height H (m)."),
-    max_torque: float = typer.Option(1.5, "--max-torque", help="Servo torque limit (N m)."),
-    joint_amp_deg: float = typer.Option(70.0, "--joint-amp-deg", help="Gait jointAmp (deg)."),
-    mask_speed: float = typer.Option(8.0, "--mask-speed", help="Mask speed (joints/s)."),
-    dt: float = typer.Option(1.0 / 480.0, "--dt", help="Physics time step (s)."),
-    solver_iterations: int = typer.Option(50, "--solver-iterations", help="Bullet solver."),
-    control_rate: float = typer.Option(48.0, "--control-rate", help="Sample rate (Hz)."),
-    max_time: float = typer.Option(1200.0, "--max-time", help="Gait time limit (s)."),
-    joint_noise_deg: float = typer.Option(
-        0.0, "--joint-noise-deg", help="Sensor model: Gaussian noise on measured angles (deg)."
+    bend_length: float | None = typer.Option(None, "--bend-length", help="Length of a bend (m)."),
+    min_radius: float | None = typer.Option(
+        None, "--min-radius", help="Smallest centreline radius (m)."
     ),
-    joint_bias_deg: float = typer.Option(0.0, "--joint-bias-deg", help="Sensor bias (deg)."),
-    joint_quantisation_deg: float = typer.Option(
-        0.0, "--joint-quantisation-deg", help="Encoder step (deg); 0 = exact."
+    straight_max: float | None = typer.Option(None, "--straight-max", help="Longest straight (m)."),
+    width_min: float | None = typer.Option(None, "--width-min", help="Tube width lower bound (m)."),
+    width_max: float | None = typer.Option(None, "--width-max", help="Tube width upper bound (m)."),
+    roughness: float | None = typer.Option(None, "--roughness", help="Wall bump amplitude (m)."),
+    roughness_wavelength: float | None = typer.Option(
+        None, "--roughness-wavelength", help="Wall bump wavelength (m)."
     ),
-    noise_seed: int = typer.Option(0, "--noise-seed", help="Seed of the sensor noise."),
-    ground_truth_rate: float = typer.Option(
-        20.0, "--ground-truth-rate", help="Ground-truth segment poses per second."
+    wall_friction: float | None = typer.Option(
+        None, "--wall-friction", help="Wall friction coefficient."
+    ),
+    floor_friction: float | None = typer.Option(None, "--floor-friction", help="Floor friction."),
+    segments: int | None = typer.Option(None, "--segments", help="Number of snake segments n."),
+    segment_length: float | None = typer.Option(
+        None, "--segment-length", help="Segment length L (m)."
+    ),
+    segment_width: float | None = typer.Option(
+        None, "--segment-width", help="Segment width W (m)."
+    ),
+    segment_height: float | None = typer.Option(
+        None, "--segment-height", help="Segment height H (m)."
+    ),
+    max_torque: float | None = typer.Option(None, "--max-torque", help="Servo torque limit (N m)."),
+    joint_amp_deg: float | None = typer.Option(
+        None, "--joint-amp-deg", help="Gait jointAmp (deg)."
+    ),
+    mask_speed: float | None = typer.Option(None, "--mask-speed", help="Mask speed (joints/s)."),
+    dt: float | None = typer.Option(None, "--dt", help="Physics time step (s)."),
+    solver_iterations: int | None = typer.Option(
+        None, "--solver-iterations", help="Bullet solver."
+    ),
+    control_rate: float | None = typer.Option(None, "--control-rate", help="Sample rate (Hz)."),
+    max_time: float | None = typer.Option(None, "--max-time", help="Gait time limit (s)."),
+    joint_noise_deg: float | None = typer.Option(
+        None, "--joint-noise-deg", help="Sensor model: Gaussian noise on measured angles (deg)."
+    ),
+    joint_bias_deg: float | None = typer.Option(
+        None, "--joint-bias-deg", help="Sensor bias (deg)."
+    ),
+    joint_quantisation_deg: float | None = typer.Option(
+        None, "--joint-quantisation-deg", help="Encoder step (deg); 0 = exact."
+    ),
+    noise_seed: int | None = typer.Option(None, "--noise-seed", help="Seed of the sensor noise."),
+    ground_truth_rate: float | None = typer.Option(
+        None, "--ground-truth-rate", help="Ground-truth segment poses per second."
     ),
 ) -> None:
     """Simulate one run in a random tube and write its log (MCAP, opens in Foxglove)."""
@@ -259,38 +279,49 @@ def record_command(
         from sim.world import SimConfig, import_pybullet
 
         import_pybullet()  # its build banner must not reach our stdout
+
+        def given(**kw: object) -> dict:
+            """Only the options the user set: every default lives in its config dataclass."""
+            return {k: v for k, v in kw.items() if v is not None}
+
         tube_cfg = TubeConfig(
-            seed=seed,
-            length=length,
-            entrance_canal_length=canal_length,
-            turn_max_deg=turn_max_deg,
-            bend_length=bend_length,
-            min_radius=min_radius,
-            straight_max=straight_max,
-            width_min=width_min,
-            width_max=width_max,
-            roughness_amplitude=roughness,
-            roughness_wavelength=roughness_wavelength,
-            wall_friction=wall_friction,
-            floor_friction=floor_friction,
+            **given(
+                seed=seed,
+                length=length,
+                entrance_canal_length=canal_length,
+                turn_max_deg=turn_max_deg,
+                bend_length=bend_length,
+                min_radius=min_radius,
+                straight_max=straight_max,
+                width_min=width_min,
+                width_max=width_max,
+                roughness_amplitude=roughness,
+                roughness_wavelength=roughness_wavelength,
+                wall_friction=wall_friction,
+                floor_friction=floor_friction,
+            )
         )
         robot = RobotModel(
-            n_segments=segments,
-            segment_length=segment_length,
-            segment_width=segment_width,
-            segment_height=segment_height,
-            max_torque=max_torque,
+            **given(
+                n_segments=segments,
+                segment_length=segment_length,
+                segment_width=segment_width,
+                segment_height=segment_height,
+                max_torque=max_torque,
+            )
         )
-        gait_cfg = GaitConfig(joint_amp_deg=joint_amp_deg, mask_speed=mask_speed)
+        gait_cfg = GaitConfig(**given(joint_amp_deg=joint_amp_deg, mask_speed=mask_speed))
         sim_cfg = SimConfig(
-            dt=dt,
-            solver_iterations=solver_iterations,
-            control_rate_hz=control_rate,
-            max_time=max_time,
-            joint_noise_std_deg=joint_noise_deg,
-            joint_bias_deg=joint_bias_deg,
-            joint_quantisation_deg=joint_quantisation_deg,
-            seed=noise_seed,
+            **given(
+                dt=dt,
+                solver_iterations=solver_iterations,
+                control_rate_hz=control_rate,
+                max_time=max_time,
+                joint_noise_std_deg=joint_noise_deg,
+                joint_bias_deg=joint_bias_deg,
+                joint_quantisation_deg=joint_quantisation_deg,
+                seed=noise_seed,
+            )
         )
     except ImportError as exc:
         fail(f"the simulator needs pybullet ({exc})")
