@@ -32,10 +32,12 @@ from proprioslam.robot import relative, transform_points, wrap_angle
 __all__ = [
     "Match",
     "MatchConfig",
+    "contour_bend",
     "f_cost",
     "f_cost_paper",
     "f_match",
     "f_match_paper",
+    "gate_against_odometry",
     "match_consecutive",
     "match_stable_poses",
 ]
@@ -66,6 +68,17 @@ class MatchConfig:
     min_overlap_m: float = 0.8  # shortest compared section over the three curves
     max_shift_m: float = 0.6  # distance of the fit from the odometry guess
     max_rotation_rad: float = math.radians(20.0)
+    # Gates of gate_against_odometry (the pipeline's, on contours estimated from postures).
+    # Contours that bend more than this (total turning of either centreline) are not used:
+    # the splines through ~4 apexes cut a bend differently from pose to pose, and on three
+    # 20 m runs every bend bin above 0.2 rad gave fits worse than their odometry guess (median
+    # 4-38 mm vs 2-6 mm) with NEES far above 3 (bench/estimator_quality.py). Exact contours
+    # match well in bends (tests), so match_contours itself does not apply this.
+    max_bend_rad: float = 0.2
+    # Consistency with the odometry: chi-square (3 dof) of the fit's difference from the guess
+    # under the sum of both covariances; 11.34 is the 99% bound. Contours in a bend can slide
+    # along it and fit at a wrong pose with a small residual and a too-small covariance.
+    max_innovation_chi2: float = 11.34
     # Covariance.
     sigma_floor_m: float = 0.005  # the contours are not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
@@ -90,6 +103,7 @@ class Match:
     n_evals: int = 0
     degenerate: int = 0  # directions (eigenvectors) the contours could not see
     guess: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    innovation_chi2: float = math.nan  # fit vs odometry guess (see gate_against_odometry)
 
 
 # ------------------------------------------------------------------------ reference version
@@ -570,6 +584,16 @@ def match_contours(
     return xi, cov, cost, accepted, reason, extra
 
 
+def contour_bend(curve: np.ndarray) -> float:
+    """Total absolute turning of a contour polyline (rad): how much of a bend it spans."""
+    d = np.diff(np.asarray(curve, dtype=float).reshape(-1, 2), axis=0)
+    d = d[np.hypot(d[:, 0], d[:, 1]) > 1e-9]
+    if len(d) < 2:
+        return 0.0
+    h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    return float(abs(h[-1] - h[0]))
+
+
 def _jacobian_at(problem: _Problem, xi: np.ndarray, cfg: MatchConfig):
     """Residuals, the Jacobian used for the covariance, and weights at ``xi``."""
     r, jac, w, _ = problem.evaluate(xi)
@@ -600,6 +624,33 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
         degenerate=info["degenerate"],
         guess=guess.copy(),
     )
+
+
+def gate_against_odometry(
+    m: Match, odometry_cov: np.ndarray, cfg: MatchConfig, bend_rad: float = 0.0
+) -> Match:
+    """Reject a match the odometry contradicts (chi-square gate on the innovation), or whose
+    contours span a bend (``bend_rad`` > ``max_bend_rad``, see `contour_bend`).
+
+    The innovation is the fit's pose in the guess's frame; if the fit and the odometry were
+    both right within their covariances it would be ~N(0, C_match + C_odometry). A fit far
+    outside that (wrong contour correspondence, e.g. sliding along a bend) is rejected before
+    it reaches the graph, where a robust kernel would still give it some weight.
+    """
+    innov = relative(m.guess, m.rel)
+    cov = np.asarray(m.cov, dtype=float) + np.asarray(odometry_cov, dtype=float)
+    try:
+        chi2 = float(innov @ np.linalg.solve(cov, innov))
+    except np.linalg.LinAlgError:
+        chi2 = math.inf
+    m.innovation_chi2 = chi2
+    if m.accepted and bend_rad > cfg.max_bend_rad:
+        m.accepted = False
+        m.reason = f"contours bend {bend_rad:.2f} rad > {cfg.max_bend_rad:.2f} rad"
+    elif m.accepted and not chi2 <= cfg.max_innovation_chi2:
+        m.accepted = False
+        m.reason = f"odometry disagrees: chi2 {chi2:.1f} > {cfg.max_innovation_chi2:.1f}"
+    return m
 
 
 def match_consecutive(stable_poses: list, motion, cfg: MatchConfig | None = None) -> list[Match]:

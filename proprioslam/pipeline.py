@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from proprioslam import __version__
+from proprioslam.atomic import public_mode
 from proprioslam.config import MapConfig
 from proprioslam.contact import Contacts, detect_contacts, place_contacts
-from proprioslam.match import Match, match_stable_poses
+from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
 from proprioslam.motion_model import MotionEstimate, estimate_motion
 from proprioslam.occupancy_grid import OccupancyGrid, build_grid
 from proprioslam.pose_graph import PoseGraph
@@ -80,7 +81,7 @@ class Result:
         rejected: dict[str, int] = {}
         for m in self.matches:
             if not m.accepted:
-                key = m.reason.split(":")[0]
+                key = m.reason.split()[0]  # the category ("overlap", "residual", ...)
                 rejected[key] = rejected.get(key, 0) + 1
         report: dict[str, Any] = {
             "n_samples": int(t.size),
@@ -101,6 +102,7 @@ class Result:
             "warnings": list(self.run.warnings),
             "timing_s": {k: round(v, 4) for k, v in self.timing_s.items()},
             "proprioslam_version": __version__,
+            "log_path": str(self.run.path),
         }
         report.update(self.evaluation)
         return report
@@ -127,13 +129,17 @@ def choose_nodes(n_samples: int, stable_poses: list[StablePose]) -> np.ndarray:
 def match_candidates(
     stable_poses: list[StablePose], motion: MotionEstimate, cfg: MapConfig
 ) -> list[Match]:
-    """Match every stable pose with the next `max_match_span` ones, from the odometry guess."""
+    """Match every stable pose with the next `max_match_span` ones, from the odometry guess,
+    and reject fits in bends or that the odometry contradicts (`gate_against_odometry`)."""
     matches = []
     for a in range(len(stable_poses)):
         for b in range(a + 1, min(a + 1 + cfg.graph.max_match_span, len(stable_poses))):
             pa, pb = stable_poses[a], stable_poses[b]
             guess = relative(motion.poses[pa.index], motion.poses[pb.index])
             m = match_stable_poses(pa, pb, guess, cfg.match)
+            bend = max(contour_bend(pa.contours.centre), contour_bend(pb.contours.centre))
+            odo_cov = motion.odometry(pa.index, pb.index)[1]
+            m = gate_against_odometry(m, odo_cov, cfg.match, bend)
             m.i, m.j = a, b
             matches.append(m)
     return matches
@@ -282,6 +288,7 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
         raise FileExistsError(f"output folder exists: {out_dir} (use --force to replace it)")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    os.chmod(tmp, public_mode(directory=True))  # mkdtemp makes 0700; outputs are to be shared
     try:
         start = time.perf_counter()
         t = result.run.t
