@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from proprioslam.atomic import atomic_write
 from proprioslam.robot import compose, invert, transform_points
 
 # The fixed report keys of DESIGN.md, in the order a reader looks at them; others follow.
@@ -437,15 +436,4 @@ def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
 
 def save_figure(fig: Any, out: str | Path, dpi: int = 110) -> Path:
     """Save a matplotlib figure as PNG atomically (temp file in the same folder, rename)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results are for everyone to read
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return atomic_write(out, lambda fh: fig.savefig(fh, format="png", dpi=dpi))

@@ -11,9 +11,7 @@ from __future__ import annotations
 import base64
 import json
 import math
-import os
-import tempfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -23,6 +21,7 @@ import shapely
 from shapely.geometry import LineString, MultiLineString, MultiPoint, mapping
 from shapely.geometry.base import BaseGeometry
 
+from proprioslam.atomic import atomic_write
 from proprioslam.occupancy_grid import FREE, OCCUPIED, OccupancyGrid
 from proprioslam.robot import transform_points
 
@@ -44,26 +43,6 @@ FRAME_NOTE = "estimator world: robot pose (middle segment) at sample 0; metres"
 
 
 # ----------------------------------------------------------------------------- atomic writes
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Call ``write(f)`` on a temp file beside ``path``, then rename it to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
 def _check_poses(poses: np.ndarray, n: int | None = None, name: str = "poses") -> np.ndarray:
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape[1] != 3:

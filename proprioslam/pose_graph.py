@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import gtsam
 import numpy as np
+
+from proprioslam.atomic import atomic_write_text
 
 __all__ = ["ROBUST_KERNELS", "FactorResidual", "PoseGraph", "PoseGraphError"]
 
@@ -459,12 +460,4 @@ class PoseGraph:
         target = Path(path)
         if not target.parent.is_dir():
             raise PoseGraphError(f"cannot write {target}: folder {target.parent} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write("\n".join(lines) + "\n")
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return target
+        return atomic_write_text(target, "\n".join(lines) + "\n")

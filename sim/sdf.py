@@ -20,13 +20,12 @@ Each stored cell gets its own 32 nodes here (no sharing), which keeps the writer
 
 from __future__ import annotations
 
-import os
 import struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from proprioslam.atomic import atomic_write, atomic_write_text
 from sim.tube import Tube
 
 __all__ = ["cell_node_offsets", "sdf_bytes", "write_tube_sdf", "write_tube_urdf"]
@@ -107,17 +106,10 @@ def sdf_bytes(
     return bytes(out)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".partial")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def write_tube_sdf(tube: Tube, path: Path, **kwargs: float) -> Path:
     """Write the tube's ``.cdf`` file (atomically) and return its path."""
     path = Path(path)
-    _atomic_write(path, sdf_bytes(tube, **kwargs))
+    atomic_write(path, lambda f: f.write(sdf_bytes(tube, **kwargs)))
     return path
 
 
@@ -134,5 +126,5 @@ def write_tube_urdf(cdf_path: Path, path: Path) -> Path:
   </link>
 </robot>
 """
-    _atomic_write(path, text.encode())
+    atomic_write_text(path, text)
     return path
