@@ -359,8 +359,8 @@ def record_command(
                 sim_cfg,
                 progress=show,
                 force=force,
-                ground_truth_rate_hz=ground_truth_rate,
                 command_line=["proprioslam", *sys.argv[1:]],
+                **given(ground_truth_rate_hz=ground_truth_rate),
             )
         except (FileExistsError, FileNotFoundError, ValueError) as exc:
             fail(str(exc))

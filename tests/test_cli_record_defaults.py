@@ -1,0 +1,34 @@
+"""`record` takes its defaults from the config dataclasses, so the two cannot drift apart."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from proprioslam.cli import app
+
+
+def test_record_passes_only_given_options(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    recorder = pytest.importorskip("sim.recorder")
+    from sim.gait import GaitConfig
+    from sim.tube import TubeConfig
+    from sim.world import SimConfig
+
+    seen: dict = {}
+
+    def fake_record(out, tube_cfg, robot, gait_cfg, sim_cfg, **kwargs):
+        seen.update(tube=tube_cfg, robot=robot, gait=gait_cfg, sim=sim_cfg, kwargs=kwargs)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(recorder, "record", fake_record)
+    out = tmp_path / "run.mcap"
+    result = CliRunner().invoke(
+        app, ["record", "--out", str(out), "--seed", "4", "--wall-friction", "0.3"]
+    )
+    assert result.exit_code != 0 and "stop here" in result.output
+    assert seen["tube"] == TubeConfig(seed=4, wall_friction=0.3)
+    assert seen["sim"] == SimConfig()
+    assert seen["gait"] == GaitConfig()
+    assert "ground_truth_rate_hz" not in seen["kwargs"]
