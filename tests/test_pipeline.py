@@ -135,7 +135,7 @@ def test_estimate_is_identical_without_ground_truth(demo_outputs: tuple[Path, Pa
     )
     a = json.loads((with_gt / "report.json").read_text())
     b = json.loads((without_gt / "report.json").read_text())
-    for key in set(b) - {"timing_s"}:
+    for key in set(b) - {"timing_s", "log_path"}:
         assert a[key] == b[key], key
 
 
