@@ -48,7 +48,10 @@ def apply_overrides(cfg, sets: list[str]):
         try:
             val = ast.literal_eval(value)
         except (ValueError, SyntaxError):
-            val = value
+            try:
+                val = float(value)  # "inf", "nan"
+            except ValueError:
+                val = value
         sec = getattr(cfg, section)
         if dataclasses.is_dataclass(sec) and type(sec).__dataclass_params__.frozen:
             setattr(cfg, section, dataclasses.replace(sec, **{field: val}))

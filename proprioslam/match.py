@@ -69,12 +69,13 @@ class MatchConfig:
     max_shift_m: float = 0.6  # distance of the fit from the odometry guess
     max_rotation_rad: float = math.radians(20.0)
     # Gates of gate_against_odometry (the pipeline's, on contours estimated from postures).
-    # Contours that bend more than this (total turning of either centreline) are not used:
-    # the splines through ~4 apexes cut a bend differently from pose to pose, and on three
-    # 20 m runs every bend bin above 0.2 rad gave fits worse than their odometry guess (median
-    # 4-38 mm vs 2-6 mm) with NEES far above 3 (bench/estimator_quality.py). Exact contours
-    # match well in bends (tests), so match_contours itself does not apply this.
-    max_bend_rad: float = 0.2
+    # Optionally, contours that bend more than this (total turning of either centreline) are
+    # not used: on three 20 m runs every bend bin above 0.2 rad gave fits worse than their
+    # odometry guess (median 4-38 mm vs 2-6 mm; the splines through ~4 apexes cut a bend
+    # differently from pose to pose). But dropping them (0.2) left the bends' heading drift
+    # uncorrected: node RMSE 0.100/0.113/0.211 m vs 0.095/0.121/0.036 m with the chi2 gate
+    # alone (bench/estimator_quality.py), so it is off by default.
+    max_bend_rad: float = math.inf
     # Consistency with the odometry: chi-square (3 dof) of the fit's difference from the guess
     # under the sum of both covariances; 11.34 is the 99% bound. Contours in a bend can slide
     # along it and fit at a wrong pose with a small residual and a too-small covariance.

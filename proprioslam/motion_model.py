@@ -50,7 +50,10 @@ class MotionModelConfig:
     max_average: int = 24  # samples a new reference point's world position is averaged over
     joint_noise_rad: float | None = None  # white joint-angle noise; None: estimate from data
     joint_noise_floor_rad: float = 1e-4  # lower bound of the estimate (encoder resolution)
-    slip_sigma_m: float = 0.001  # anchor creep, m per sqrt(m) travelled (bench: NEES 1.7)
+    # anchor creep, m per sqrt(m) travelled; odometry NEES between stable poses on three 20 m
+    # runs: mean 2.9/3.0/3.4 at 0.0005 (1.6/1.7/2.2 at 0.001: too pessimistic, so the match
+    # gate could not see wrong matches); bench/estimator_quality.py
+    slip_sigma_m: float = 0.0005
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)

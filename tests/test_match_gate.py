@@ -59,10 +59,10 @@ def test_contours_spanning_a_bend_are_not_used():
     guess = np.zeros(3)
     odo = np.diag([0.01**2, 0.01**2, 0.01**2])
     m = _match([0.001, 0.0, 0.0], guess)
-    gate_against_odometry(m, odo, MatchConfig(), bend_rad=0.5)
+    gate_against_odometry(m, odo, MatchConfig(max_bend_rad=0.2), bend_rad=0.5)
     assert not m.accepted and m.reason.startswith("contours bend 0.50")
     m = _match([0.001, 0.0, 0.0], guess)
-    gate_against_odometry(m, odo, MatchConfig(), bend_rad=0.1)
+    gate_against_odometry(m, odo, MatchConfig(max_bend_rad=0.2), bend_rad=0.1)
     assert m.accepted
 
 
