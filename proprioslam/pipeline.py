@@ -126,8 +126,51 @@ def choose_nodes(n_samples: int, stable_poses: list[StablePose]) -> np.ndarray:
     return np.unique(np.asarray(idx, dtype=int))
 
 
+def compose_with_covariance(
+    a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``a ⊕ b`` and its covariance for independent errors, in GTSAM's Pose2 tangent convention.
+
+    Covariances are of body-frame (right) perturbations, so ``a``'s error is carried into the
+    frame of the result by the adjoint of ``b^-1``.
+    """
+    inv_b = invert(b)
+    c, s = np.cos(inv_b[2]), np.sin(inv_b[2])
+    adj = np.array([[c, -s, inv_b[1]], [s, c, -inv_b[0]], [0.0, 0.0, 1.0]])
+    cov = adj @ cov_a @ adj.T + cov_b
+    return compose(a, b), 0.5 * (cov + cov.T)
+
+
+class NodeOdometry:
+    """Self-posture odometry between consecutive graph nodes, computed once in time order.
+
+    The motion model's covariance replay costs one pass per span it is asked for, so asking
+    for every match's span separately (i to i+1 and i to i+2) would replay the log about four
+    times. Consecutive spans are computed once; a longer span is composed from them, with the
+    same independence between consecutive odometry factors that the pose graph assumes.
+    """
+
+    def __init__(self, motion: MotionEstimate, node_samples: np.ndarray) -> None:
+        self.node_samples = node_samples
+        self._node = {int(s): k for k, s in enumerate(node_samples)}
+        self.steps = [
+            motion.odometry(int(node_samples[k]), int(node_samples[k + 1]))
+            for k in range(node_samples.size - 1)
+        ]
+
+    def between(self, sample_a: int, sample_b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Relative pose of node sample ``sample_b`` in ``sample_a``'s frame, and covariance."""
+        rel, cov = np.zeros(3), np.zeros((3, 3))
+        for k in range(self._node[int(sample_a)], self._node[int(sample_b)]):
+            rel, cov = compose_with_covariance(rel, cov, *self.steps[k])
+        return rel, cov
+
+
 def match_candidates(
-    stable_poses: list[StablePose], motion: MotionEstimate, cfg: MapConfig
+    stable_poses: list[StablePose],
+    motion: MotionEstimate,
+    odometry: NodeOdometry,
+    cfg: MapConfig,
 ) -> list[Match]:
     """Match every stable pose with the next `max_match_span` ones, from the odometry guess,
     and reject fits in bends or that the odometry contradicts (`gate_against_odometry`)."""
@@ -138,7 +181,7 @@ def match_candidates(
             guess = relative(motion.poses[pa.index], motion.poses[pb.index])
             m = match_stable_poses(pa, pb, guess, cfg.match)
             bend = max(contour_bend(pa.contours.centre), contour_bend(pb.contours.centre))
-            odo_cov = motion.odometry(pa.index, pb.index)[1]
+            odo_cov = odometry.between(pa.index, pb.index)[1]
             m = gate_against_odometry(m, odo_cov, cfg.match, bend)
             m.i, m.j = a, b
             matches.append(m)
@@ -147,28 +190,28 @@ def match_candidates(
 
 def build_graph(
     motion: MotionEstimate,
-    node_samples: np.ndarray,
+    odometry: NodeOdometry,
     stable_poses: list[StablePose],
     matches: list[Match],
     cfg: MapConfig,
 ) -> PoseGraph:
     """Odometry between consecutive nodes, accepted matches as between factors, a prior."""
     graph = PoseGraph()
+    node_samples = odometry.node_samples
     node_of_sample = {int(s): k for k, s in enumerate(node_samples)}
     for k, s in enumerate(node_samples):
         graph.add_pose(k, motion.poses[s])
     g = cfg.graph
     prior_cov = np.diag([g.prior_sigma_xy**2, g.prior_sigma_xy**2, g.prior_sigma_theta**2])
     graph.add_prior(0, motion.poses[node_samples[0]], prior_cov)
-    for k in range(node_samples.size - 1):
-        rel, cov = motion.odometry(int(node_samples[k]), int(node_samples[k + 1]))
-        graph.add_between(k, k + 1, rel, cov)
+    for k, (rel, cov) in enumerate(odometry.steps):
+        graph.add_between(k, k + 1, rel, cov, tag="odometry")
     for m in matches:
         if not m.accepted:
             continue
         ka = node_of_sample[stable_poses[m.i].index]
         kb = node_of_sample[stable_poses[m.j].index]
-        graph.add_between(ka, kb, m.rel, m.cov, robust=g.robust, robust_k=g.robust_k)
+        graph.add_between(ka, kb, m.rel, m.cov, robust=g.robust, robust_k=g.robust_k, tag="match")
     return graph
 
 
@@ -221,11 +264,13 @@ def run(
         motion = estimate_motion(run_, cfg.motion_model)
     with _stage(timing, "stable_poses", progress):
         stable_poses = detect_stable_poses(run_, motion, cfg.stable_pose, cfg.contour)
-    with _stage(timing, "contour_matching", progress):
-        matches = match_candidates(stable_poses, motion, cfg)
-    with _stage(timing, "pose_graph", progress):
+    with _stage(timing, "odometry", progress):
         node_samples = choose_nodes(run_.t.size, stable_poses)
-        graph = build_graph(motion, node_samples, stable_poses, matches, cfg)
+        odometry = NodeOdometry(motion, node_samples)
+    with _stage(timing, "contour_matching", progress):
+        matches = match_candidates(stable_poses, motion, odometry, cfg)
+    with _stage(timing, "pose_graph", progress):
+        graph = build_graph(motion, odometry, stable_poses, matches, cfg)
         optimised = graph.optimise(method=cfg.graph.method)
         node_opt = np.array([optimised[k] for k in range(node_samples.size)])
         marg = graph.marginals()

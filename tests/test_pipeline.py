@@ -210,3 +210,21 @@ def test_map_command_in_a_real_process(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "stable poses" in proc.stdout and "termination error" in proc.stdout
     assert json.loads((out / "config.json").read_text())["graph"]["max_match_span"] == 1
+
+
+def test_composed_odometry_covariance_matches_monte_carlo() -> None:
+    """Body-frame errors of a ⊕ b, independent a and b: the adjoint formula, checked by sampling."""
+    from proprioslam.pipeline import compose_with_covariance
+
+    rng = np.random.default_rng(7)
+    a, b = np.array([0.4, -0.1, 0.3]), np.array([0.7, 0.2, -0.5])
+    cov_a = np.diag([2e-6, 1e-6, 4e-6])
+    cov_b = np.array([[1e-6, 2e-7, 0.0], [2e-7, 3e-6, 1e-7], [0.0, 1e-7, 2e-6]])
+    c, cov_c = compose_with_covariance(a, cov_a, b, cov_b)
+    np.testing.assert_allclose(c, compose(a, b))
+    n = 200_000
+    da = rng.multivariate_normal(np.zeros(3), cov_a, n)
+    db = rng.multivariate_normal(np.zeros(3), cov_b, n)
+    noisy = compose(compose(a, da), compose(b, db))
+    err = relative(np.broadcast_to(c, noisy.shape), noisy)
+    np.testing.assert_allclose(np.cov(err.T), cov_c, rtol=0.03, atol=2e-8)
