@@ -27,11 +27,12 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from proprioslam.atomic import atomic_write_text
 
 CHI2_3_99 = 11.345  # chi-square, 3 dof, 99%: beyond this a match is "wrong"
 
@@ -294,10 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
-    with os.fdopen(fd, "w") as f:
-        json.dump(doc, f, indent=1)
-    os.replace(tmp, out)
+    atomic_write_text(out, json.dumps(doc, indent=1))
     return 0
 
 

@@ -19,7 +19,6 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,6 +30,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from synthetic_postures import s_bend, snake_in_tube  # noqa: E402
 
+from proprioslam.atomic import atomic_write_text  # noqa: E402
 from proprioslam.contour import Contours, extract_contours  # noqa: E402
 from proprioslam.match import MatchConfig, match_contours  # noqa: E402
 from proprioslam.robot import RobotModel, invert, relative, transform_points  # noqa: E402
@@ -156,10 +156,7 @@ def main() -> None:
         "per_case": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".partial")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(out, fh, indent=1)
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps(out, indent=1))
     for name in OPTIMISERS:
         s = summary[name]["all"]
         print(

@@ -17,7 +17,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -28,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from synthetic_concertina import make_concertina  # noqa: E402
 
 from proprioslam.anchors import detect_reference_points  # noqa: E402
+from proprioslam.atomic import atomic_write_text
 from proprioslam.motion_model import (  # noqa: E402
     MotionModelConfig,
     _Propagator,
@@ -88,10 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             results[str(log)] = time_run(read_run(log), cfg, args.repeat)
             print(log, json.dumps(results[str(log)]["seconds_per_1000_samples"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".partial")
-    with os.fdopen(fd, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps(results, indent=1))
     print(f"wrote {args.out}")
     return 0
 

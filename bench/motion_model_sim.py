@@ -18,14 +18,13 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from proprioslam.atomic import atomic_write_text
 from proprioslam.evaluation.ground_truth import read_ground_truth
 from proprioslam.evaluation.metrics import associate, path_length, termination_error
 from proprioslam.motion_model import MotionModelConfig, estimate_motion
@@ -164,10 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
         results["logs"][str(log)] = entry
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".partial")
-    with os.fdopen(fd, "w") as f:
-        json.dump(results, f, indent=1)
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps(results, indent=1))
     print(f"wrote {args.out}")
     return 0
 

@@ -16,12 +16,12 @@ import multiprocessing as mp
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from proprioslam.atomic import atomic_write_text
 from proprioslam.robot import RobotModel  # noqa: E402
 from sim.gait import GaitConfig  # noqa: E402
 from sim.tube import TubeConfig  # noqa: E402
@@ -86,10 +86,7 @@ def main() -> None:
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=OUT.parent, prefix=OUT.name, suffix=".partial")
-    with os.fdopen(fd, "w") as f:
-        json.dump(doc, f, indent=1)
-    os.replace(tmp, OUT)
+    atomic_write_text(OUT, json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

@@ -13,14 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from proprioslam.atomic import atomic_write_text
 from proprioslam.contour import ContourConfig
 from proprioslam.evaluation.ground_truth import read_ground_truth
 from proprioslam.match import MatchConfig, match_consecutive
@@ -105,10 +104,7 @@ def main() -> None:
     }
     text = json.dumps(out, indent=1)
     if args.out:
-        fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".partial")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, args.out)
+        atomic_write_text(args.out, text)
     summary = {k: v for k, v in out.items() if k not in ("matches", "rest_durations_s")}
     print(json.dumps(summary, indent=1))
 
