@@ -817,6 +817,25 @@ class TopicMessages:
     first_ns: int | None = None
     last_ns: int | None = None
 
+    def add(
+        self, payload: np.ndarray, log_time: int, pub_time: int, seq: int, order: list | None
+    ) -> None:
+        """Count one message; keep its payload row when this topic is kept.
+
+        ``order`` (the file order of every message, only with keep_all) gets the row's place.
+        """
+        self.count += 1
+        if self.first_ns is None:
+            self.first_ns = log_time
+        self.last_ns = log_time
+        if self.kept:
+            self.blocks.append(payload[None, :])
+            self.block_times.append(np.array([log_time], dtype=np.uint64))
+            if order is not None:
+                order.append((self.topic, len(self.blocks) - 1))
+                self.publish_time.append(pub_time)
+                self.sequence.append(seq)
+
     @property
     def data(self) -> list[bytes]:
         """Every kept payload as bytes (convenient, slower than `blocks`)."""
@@ -908,18 +927,11 @@ def read_mcap(
     def on_message(mv: memoryview, off: int, length: int) -> None:
         cid, seq, log_time, pub_time = _MSG_HEAD.unpack_from(mv, off)
         tm = channel_for(cid)
-        tm.count += 1
-        if tm.first_ns is None:
-            tm.first_ns = log_time
-        tm.last_ns = log_time
-        if tm.kept:  # a message outside chunks (unchunked files from other writers)
-            payload = np.frombuffer(bytes(mv[off + 22 : off + length]), dtype=np.uint8)
-            tm.blocks.append(payload[None, :])
-            tm.block_times.append(np.array([log_time], dtype=np.uint64))
-            if keep_all:
-                contents.order.append((tm.topic, len(tm.blocks) - 1))
-                tm.publish_time.append(pub_time)
-                tm.sequence.append(seq)
+        # a message outside chunks (unchunked files from other writers)
+        payload = (
+            np.frombuffer(bytes(mv[off + 22 : off + length]), dtype=np.uint8) if tm.kept else None
+        )
+        tm.add(payload, log_time, pub_time, seq, contents.order if keep_all else None)
 
     def on_record(op: int, mv: memoryview, off: int, length: int) -> None:
         if op == _OP_MESSAGE:
@@ -1014,18 +1026,12 @@ def read_mcap(
                             tried_block = True
                             if take_block(tm, raw, p, end, ilen):
                                 break
-                        tm.count += 1
-                        if tm.first_ns is None:
-                            tm.first_ns = log_time
-                        tm.last_ns = log_time
-                        if tm.kept:
-                            row = np.frombuffer(raw, np.uint8, count=ilen - 22, offset=p + 31)
-                            tm.blocks.append(row[None, :])
-                            tm.block_times.append(np.array([log_time], dtype=np.uint64))
-                            if keep_all:
-                                contents.order.append((tm.topic, len(tm.blocks) - 1))
-                                tm.publish_time.append(pub_time)
-                                tm.sequence.append(seq)
+                        row = (
+                            np.frombuffer(raw, np.uint8, count=ilen - 22, offset=p + 31)
+                            if tm.kept
+                            else None
+                        )
+                        tm.add(row, log_time, pub_time, seq, contents.order if keep_all else None)
                     else:
                         on_record(iop, inner, p + 9, ilen)
                     p += 9 + ilen
