@@ -6,6 +6,14 @@ heading change, smooth width variation and wall roughness (bumps of a controlled
 wavelength, independent on each wall). Arc length ``s`` runs along the centreline from the
 canal's start (``s = 0``) to the tube end (``s = canal + length``).
 
+Two wall styles (``TubeConfig.wall_style``): "smooth" walls carry bumps of a controlled amplitude
+and wavelength; "blocky" walls are piecewise straight, as the paper's walls of rectangular
+meshes: each wall is a chain of straight pieces about ``block_length`` long with corners
+between them (its own corners, independent of the other wall's), each corner displaced by up to
+``roughness_amplitude``; in bends the pieces are chords, so long blocks make a coarse polygon.
+Both styles are one signed-distance field for the simulator (sim/sdf.py), never separate
+pieces of geometry.
+
 Each wall is an offset of the centreline along its normal: ``left = c + n * o_left(s)``,
 ``right = c - n * o_right(s)``. The paper's width (from a wall point P to the closest point Q
 on the opposing wall) is at most ``o_left + o_right``, and slightly less where the walls are
@@ -21,9 +29,18 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Tube", "TubeConfig", "arc_tube", "generate_tube", "paper_width", "distance_to_polyline"]
+__all__ = [
+    "WALL_STYLES",
+    "Tube",
+    "TubeConfig",
+    "arc_tube",
+    "distance_to_polyline",
+    "generate_tube",
+    "paper_width",
+]
 
 _DS = 0.02  # centreline sample spacing (m); walls are linear between samples (error < 0.1 mm)
+WALL_STYLES = ("smooth", "blocky")
 
 
 @dataclass(frozen=True)
@@ -41,7 +58,9 @@ class TubeConfig:
     width_max: float = 0.45  # paper's width upper bound (m)
     width_wavelength: float = 3.0  # slow width variation between the bounds (m)
     roughness_amplitude: float = 0.005  # wall bumps, each wall independently (m); 0 = smooth
-    roughness_wavelength: float = 0.6  # typical bump wavelength (m)
+    roughness_wavelength: float = 0.6  # typical bump wavelength (m); smooth walls only
+    wall_style: str = "smooth"  # "smooth": bumps; "blocky": straight pieces with corners
+    block_length: float = 0.25  # blocky walls: typical length of one straight piece (m)
     wall_friction: float = 0.9  # wall/snake static friction coefficient (authors' default)
     floor_friction: float = 0.001  # floor/snake friction, applied explicitly as a force
 
@@ -56,11 +75,22 @@ class TubeConfig:
             )
         if self.roughness_amplitude < 0 or self.roughness_wavelength <= 0:
             raise ValueError("roughness amplitude must be >= 0 and wavelength > 0")
+        if self.wall_style not in WALL_STYLES:
+            raise ValueError(f"wall_style must be one of {WALL_STYLES}, got {self.wall_style!r}")
+        if not (math.isfinite(self.block_length) and self.block_length > 0):
+            raise ValueError(f"block_length must be positive, got {self.block_length!r}")
         if self.wall_friction < 0 or self.floor_friction < 0:
             raise ValueError("friction coefficients must be >= 0")
         if self.min_radius <= 0.5 * self.width_max + 0.15:
             raise ValueError("min_radius must exceed half the tube width plus 0.15 m")
         if _width_margin(self) < -1e-12:
+            if self.wall_style == "blocky":
+                raise ValueError(
+                    f"blocky walls (pieces of ~{self.block_length} m, roughness amplitude "
+                    f"{self.roughness_amplitude} m, bends down to R {self.min_radius} m) do not "
+                    f"fit in the width range [{self.width_min}, {self.width_max}] m: use shorter "
+                    "blocks, less roughness or a larger min_radius"
+                )
             raise ValueError(
                 f"roughness amplitude {self.roughness_amplitude} m does not fit in the width "
                 f"range [{self.width_min}, {self.width_max}] m"
@@ -78,9 +108,36 @@ def _slope_margin(cfg: TubeConfig) -> float:
     return 0.75 * cfg.width_max * slope**2 + (1e-3 if a > 0 else 0.0)
 
 
+def _block_grid(cfg: TubeConfig) -> tuple[int, float]:
+    """Blocky walls: number of straight pieces per wall and their nominal length (m)."""
+    n = max(1, int(round(cfg.length / cfg.block_length)))
+    return n, cfg.length / n
+
+
+def _blocky_margin(cfg: TubeConfig) -> float:
+    """How much piecewise-straight walls can take from the width range beyond their corners.
+
+    Corners sit at ``h k + U(-h/8, h/8)``, so pieces are between ``3h/4`` and ``5h/4`` long.
+    In a bend a piece is a chord of the offset curve: it bulges towards the bend's centre by at
+    most the sagitta ``b^2 / 8 R`` (the inner wall's radius is the smallest, ``R_min - w/2``),
+    which narrows the tube on the outer wall and widens it on the inner one. A piece tilts by up
+    to ``2 a / b_min`` against the centreline; the opposing wall then is nearer to P than the
+    offsets say by ~``w tilt^2 / 2`` (as for bumps).
+    """
+    _, h = _block_grid(cfg)
+    b_max, b_min = 1.25 * h, 0.75 * h
+    sagitta = 0.0
+    if cfg.turn_max_deg > 0:
+        sagitta = b_max**2 / (8.0 * (cfg.min_radius - 0.5 * cfg.width_max))
+    tilt = 2.0 * cfg.roughness_amplitude / b_min
+    return sagitta + 0.75 * cfg.width_max * tilt**2 + 1e-3
+
+
 def _width_margin(cfg: TubeConfig) -> float:
     """Room left for slow width variation once roughness and slope are accounted for."""
     half_range = 0.5 * (cfg.width_max - cfg.width_min)
+    if cfg.wall_style == "blocky":
+        return half_range - 2.0 * cfg.roughness_amplitude - _blocky_margin(cfg)
     return half_range - 2.0 * cfg.roughness_amplitude - _slope_margin(cfg)
 
 
@@ -284,9 +341,10 @@ def generate_tube(cfg: TubeConfig) -> Tube:
     else:
         raise ValueError("could not draw a tube that stays clear of itself: turn less")
 
+    if cfg.wall_style == "blocky":
+        return _blocky_tube(cfg, rng, s, centre, heading)
     # Width and roughness fade in over 1 m after the canal (smoothstep), so the canal is calm.
-    u = np.clip((s - cfg.entrance_canal_length) / 1.0, 0.0, 1.0)
-    ramp = u * u * (3.0 - 2.0 * u)
+    ramp = _ramp(cfg, s)
     mid = 0.5 * (cfg.width_min + cfg.width_max)
     slow = max(_width_margin(cfg), 0.0) * _smooth_process(rng, s, cfg.width_wavelength)
     bump_l = cfg.roughness_amplitude * _smooth_process(rng, s, cfg.roughness_wavelength)
@@ -294,6 +352,70 @@ def generate_tube(cfg: TubeConfig) -> Tube:
     o_left = 0.5 * mid + ramp * (0.5 * slow + bump_l)
     o_right = 0.5 * mid + ramp * (0.5 * slow + bump_r)
     return Tube(cfg, s, centre, heading, o_left, o_right)
+
+
+def _ramp(cfg: TubeConfig, s: np.ndarray) -> np.ndarray:
+    """0 in the canal, smoothstep to 1 over the first metre of random tube."""
+    u = np.clip((s - cfg.entrance_canal_length) / 1.0, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _blocky_tube(
+    cfg: TubeConfig,
+    rng: np.random.Generator,
+    s: np.ndarray,
+    centre: np.ndarray,
+    heading: np.ndarray,
+) -> Tube:
+    """Piecewise-straight walls over the centreline ``(s, centre, heading)``.
+
+    Each wall gets its own corners at jittered arc lengths after the canal; a corner lies on
+    the centreline normal at its arc length, at the offset the smooth width variation and a
+    random roughness displacement give it. The wall between two corners is the straight line
+    joining them. The corners' arc lengths are added to the centreline samples, so the wall
+    polylines (and the SDF's zero level) have each corner exactly, and every other sample lies
+    on its straight piece.
+    """
+    canal, total = cfg.entrance_canal_length, float(s[-1])
+    n_pieces, h = _block_grid(cfg)
+    corners_s = []
+    for _side in (0, 1):
+        jitter = rng.uniform(-0.125, 0.125, size=n_pieces - 1) * h
+        inner = canal + h * np.arange(1, n_pieces) + jitter
+        corners_s.append(np.concatenate([[canal], inner, [total]]))
+    mid = 0.5 * (cfg.width_min + cfg.width_max)
+    both = np.concatenate(corners_s)
+    slow = max(_width_margin(cfg), 0.0) * _smooth_process(rng, both, cfg.width_wavelength)
+    slow_l, slow_r = slow[: len(corners_s[0])], slow[len(corners_s[0]) :]
+    corner_offsets = []
+    for cs, sl in zip(corners_s, (slow_l, slow_r), strict=True):
+        bump = cfg.roughness_amplitude * rng.uniform(-1.0, 1.0, size=len(cs))
+        corner_offsets.append(0.5 * mid + _ramp(cfg, cs) * (0.5 * sl + bump))
+
+    # Centreline samples plus every corner (samples within 1 mm of a corner give way to it).
+    extra = np.unique(both)
+    near = np.abs(s[:, None] - extra[None, :]).min(axis=1) < 1e-3
+    s_new = np.union1d(s[~near], extra)
+    base = Tube(cfg, s, centre, heading, np.zeros_like(s), np.zeros_like(s))
+    c_new, th_new, _ = base._curve(s_new)
+    normal = np.stack([-np.sin(th_new), np.cos(th_new)], axis=-1)
+
+    offsets = []
+    for side, cs, co in zip((1.0, -1.0), corners_s, corner_offsets, strict=True):
+        idx = np.searchsorted(s_new, cs)  # corners are exact members of s_new
+        v = c_new[idx] + side * normal[idx] * co[:, None]  # corner points (world)
+        o = np.full_like(s_new, 0.5 * mid)
+        k = np.clip(np.searchsorted(cs, s_new, side="right") - 1, 0, len(cs) - 2)
+        after = s_new >= canal
+        d = v[k + 1] - v[k]
+        rel = v[k] - c_new
+        # Offset where the normal at s meets the straight piece v_k -> v_k+1.
+        num = rel[:, 0] * d[:, 1] - rel[:, 1] * d[:, 0]
+        den = side * (normal[:, 0] * d[:, 1] - normal[:, 1] * d[:, 0])
+        o[after] = (num / den)[after]
+        o[idx] = co  # exact at the corners
+        offsets.append(o)
+    return Tube(cfg, s_new, c_new, th_new, offsets[0], offsets[1])
 
 
 def arc_tube(length: float, radius: float, width: float, cfg: TubeConfig | None = None) -> Tube:
