@@ -19,6 +19,11 @@ the pose error at the first one and propagates to the second, so the relative-po
 grows with the hand-overs (distance) and with how few anchors carried them. The propagation
 runs on demand (checkpoints every ``checkpoint_every`` samples; calls in time order cost one
 pass over the log in all).
+
+Speed. Both per-sample loops (the trace and the covariance step) are compiled with numba
+(cached on disk after the first run): a 20 m log of 15k samples takes ~0.5 s instead of ~10 s
+in plain Python. `tests/test_motion_model_golden.py` holds them to the numbers of the original
+pure-Python implementation.
 """
 
 from __future__ import annotations
@@ -27,14 +32,14 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from numba import njit
 
 from proprioslam.anchors import detect_reference_points, window_variance
-from proprioslam.robot import RobotModel, relative, transform_points, wrap_angle
+from proprioslam.robot import RobotModel, relative
 
 __all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion"]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
-_ein = np.einsum
 
 
 @dataclass(frozen=True)
@@ -212,83 +217,147 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int
     A reference point activated while others carry the pose is *tentative*: its world position
     is the running mean of ``pose_i * body_i`` over the first ``max_average`` samples it is
     active beside the established ones (the hold of a concertina cycle), which averages out
-    joint noise; it is
-    promoted to *established* (used in the fit, position frozen) as soon as an established point
-    drops out or fewer than two remain. With no established anchor a new point is established
-    at once.
+    joint noise; it is promoted to *established* (used in the fit, position frozen) as soon as
+    an established point drops out or fewer than two remain. With no established anchor a new
+    point is established at once. The loop itself is compiled (`_trace_kernel`).
     """
     n, nj = active.shape
-    poses = np.zeros((n, 3))
-    gap = np.zeros(n, dtype=bool)
-    single = np.zeros(n, dtype=bool)
-    n_anchors = np.zeros(n, dtype=int)
-    fit_rms = np.full(n, np.nan)
-    fit_set = np.zeros((n, nj), dtype=bool)
-    update_count = np.zeros((n, nj), dtype=int)
-    established_all = np.zeros((n, nj), dtype=bool)
+    active = np.ascontiguousarray(active, dtype=np.bool_)
+    n_events = int(active[0].sum() + (active[1:] & ~active[:-1]).sum())
+    out = _Trace(
+        poses=np.zeros((n, 3)), gap=np.zeros(n, dtype=bool), single=np.zeros(n, dtype=bool),
+        n_anchors=np.zeros(n, dtype=np.int64), fit_rms=np.full(n, np.nan),
+        fit_set=np.zeros((n, nj), dtype=bool), update_count=np.zeros((n, nj), dtype=np.int64),
+        established=np.zeros((n, nj), dtype=bool), reference_points=[], active=active,
+    )  # fmt: skip
+    ev_joint = np.zeros(n_events, dtype=np.int64)
+    ev_on = np.zeros(n_events, dtype=np.int64)
+    ev_off = np.full(n_events, n - 1, dtype=np.int64)
+    ev_xy = np.zeros((n_events, 2))
+    _trace_kernel(
+        np.ascontiguousarray(body, dtype=float), active, int(max_average), out.poses, out.gap,
+        out.single, out.n_anchors, out.fit_rms, out.fit_set, out.update_count, out.established,
+        ev_joint, ev_on, ev_off, ev_xy,
+    )  # fmt: skip
+    t = np.asarray(t, dtype=float)
+    out.reference_points = [
+        ReferencePoint(int(j), float(t[a]), float(t[b]), xy.copy(), int(a), int(b))
+        for j, a, b, xy in zip(ev_joint, ev_on, ev_off, ev_xy, strict=True)
+    ]
+    return out
+
+
+@njit(cache=True)
+def _trace_kernel(
+    body, active, max_average, poses, gap, single, n_anchors, fit_rms, fit_set, update_count,
+    established_all, ev_joint, ev_on, ev_off, ev_xy,
+):  # fmt: skip
+    """`_trace`'s loop over samples: fills the output arrays and the activation events."""
+    n, nj = active.shape
     world = np.full((nj, 2), np.nan)
-    count = np.zeros(nj, dtype=int)
-    established = np.zeros(nj, dtype=bool)
-    open_refs: dict[int, ReferencePoint] = {}
-    refs: list[ReferencePoint] = []
-    prev = np.zeros(nj, dtype=bool)
+    count = np.zeros(nj, dtype=np.int64)
+    established = np.zeros(nj, dtype=np.bool_)
+    prev = np.zeros(nj, dtype=np.bool_)
+    est = np.zeros(nj, dtype=np.bool_)
+    tent = np.zeros(nj, dtype=np.bool_)
+    open_ev = np.full(nj, -1, dtype=np.int64)
+    n_ev = 0
     for i in range(n):
-        act = active[i]
-        dropped = prev & ~act
-        est = established & act
-        tent = ~established & prev & act
-        if tent.any() and ((established & dropped).any() or est.sum() < 2):
-            for j in np.flatnonzero(tent):  # frozen from now on
-                open_refs[int(j)].xy = world[j].copy()
-            est |= tent
-            established |= tent
-            count[tent] = 0
-            tent[:] = False
-        k = int(est.sum())
+        any_tent = False
+        est_dropped = False
+        n_est = 0
+        for j in range(nj):
+            a = active[i, j]
+            est[j] = established[j] and a
+            tent[j] = (not established[j]) and prev[j] and a
+            any_tent = any_tent or tent[j]
+            est_dropped = est_dropped or (established[j] and prev[j] and not a)
+            n_est += est[j]
+        if any_tent and (est_dropped or n_est < 2):  # promote: frozen from now on
+            for j in range(nj):
+                if tent[j]:
+                    est[j] = True
+                    established[j] = True
+                    count[j] = 0
+                    tent[j] = False
+        k = 0
+        for j in range(nj):
+            fit_set[i, j] = est[j]
+            k += est[j]
         n_anchors[i] = k
-        fit_set[i] = est
         if i == 0:
-            pose = np.zeros(3)
-        elif k >= 2:
-            pose, fit_rms[i] = _fit_pose(body[i, est], world[est])
-        elif k == 1:
+            px, py, th = 0.0, 0.0, 0.0
+        elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
+            bx = by = wx = wy = 0.0
+            for j in range(nj):
+                if est[j]:
+                    bx += body[i, j, 0]
+                    by += body[i, j, 1]
+                    wx += world[j, 0]
+                    wy += world[j, 1]
+            bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
+            sn = cs = 0.0
+            for j in range(nj):
+                if est[j]:
+                    ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
+                    vx, vy = world[j, 0] - wx, world[j, 1] - wy
+                    sn += ux * vy - uy * vx
+                    cs += ux * vx + uy * vy
+            th = math.atan2(sn, cs)
+            c, s = math.cos(th), math.sin(th)
+            px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
+            r2 = 0.0
+            for j in range(nj):
+                if est[j]:
+                    ex = c * body[i, j, 0] - s * body[i, j, 1] + px - world[j, 0]
+                    ey = s * body[i, j, 0] + c * body[i, j, 1] + py - world[j, 1]
+                    r2 += ex * ex + ey * ey
+            fit_rms[i] = math.sqrt(r2 / k)
+        elif k == 1:  # hold the heading, fit the translation to the one anchor
             th = poses[i - 1, 2]
-            j = int(np.flatnonzero(est)[0])
-            xy = world[j] - _rot(th) @ body[i, j]
-            pose = np.array([xy[0], xy[1], th])
+            c, s = math.cos(th), math.sin(th)
+            for j in range(nj):
+                if est[j]:
+                    px = world[j, 0] - (c * body[i, j, 0] - s * body[i, j, 1])
+                    py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
             single[i] = True
-        else:
-            pose = poses[i - 1].copy()
+        else:  # a gap: hold the pose
+            px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
             gap[i] = True
-        pose[2] = wrap_angle(pose[2])
-        poses[i] = pose
-        for j in np.flatnonzero(dropped):
-            ref = open_refs.pop(int(j))
-            ref.i_off, ref.t_off = i - 1, float(t[i - 1])
-            ref.xy = world[j].copy()
-        world[dropped] = np.nan
-        established[dropped] = False
-        count[dropped] = 0
-        fresh = act & ~prev
-        if fresh.any():
-            world[fresh] = 0.0
-            established[fresh] = k == 0  # nothing to average against: use it at once
-        for j in np.flatnonzero(fresh):
-            ref = ReferencePoint(int(j), float(t[i]), float(t[-1]), np.zeros(2), i, n - 1)
-            open_refs[int(j)] = ref
-            refs.append(ref)
-        upd = (tent & (count < max_average)) | fresh
-        if upd.any():
-            count[upd] += 1
-            c = count[upd][:, None]
-            world[upd] += (transform_points(pose, body[i, upd]) - world[upd]) / c
-            update_count[i, upd] = count[upd]
-        established_all[i] = established & act
-        prev = act
-    for j, ref in open_refs.items():
-        ref.xy = world[j].copy()
-    return _Trace(poses, gap, single, n_anchors, fit_rms, fit_set, update_count,
-                  established_all, refs, active)  # fmt: skip
+        th = (th + math.pi) % (2.0 * math.pi) - math.pi
+        poses[i, 0], poses[i, 1], poses[i, 2] = px, py, th
+        c, s = math.cos(th), math.sin(th)
+        for j in range(nj):
+            a = active[i, j]
+            if prev[j] and not a:  # dropped
+                e = open_ev[j]
+                ev_off[e] = i - 1
+                ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
+                open_ev[j] = -1
+                world[j, 0] = world[j, 1] = np.nan
+                established[j] = False
+                count[j] = 0
+            fresh = a and not prev[j]
+            if fresh:
+                world[j, 0] = world[j, 1] = 0.0
+                established[j] = k == 0  # nothing to average against: use it at once
+                ev_joint[n_ev], ev_on[n_ev] = j, i
+                open_ev[j] = n_ev
+                n_ev += 1
+            if fresh or (tent[j] and count[j] < max_average):  # running mean of pose_i * body_i
+                count[j] += 1
+                cj = count[j]
+                gx = c * body[i, j, 0] - s * body[i, j, 1] + px
+                gy = s * body[i, j, 0] + c * body[i, j, 1] + py
+                world[j, 0] += (gx - world[j, 0]) / cj
+                world[j, 1] += (gy - world[j, 1]) / cj
+                update_count[i, j] = cj
+            established_all[i, j] = established[j] and a
+            prev[j] = a
+    for j in range(nj):
+        e = open_ev[j]
+        if e >= 0:
+            ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
 
 
 def _count_runs(flags: np.ndarray) -> int:
@@ -336,169 +405,271 @@ def _relative_error_jacobian(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
 class _Propagator:
     """First-order error propagation along the estimate; replays from stored checkpoints.
 
-    State layout: pose error (3), optional clone of an earlier pose error (3), then 2 entries
-    per active reference point in increasing joint order.
+    The state covariance has a fixed layout: pose error (3), a clone of an earlier pose error
+    (3, used by odometry), then 2 entries per joint; rows of joints that are not active
+    reference points are zero. Each step is compiled (`_propagate`) and touches only the rows
+    that change (the pose and the reference points being averaged), so a step costs
+    microseconds; checkpoints every ``checkpoint_every`` samples let any span restart nearby.
     """
 
     def __init__(self, t, trace: _Trace, body, sigma: float, cfg: MotionModelConfig) -> None:
-        self.t, self.poses, self.body = t, trace.poses, body
-        self.fit_set, self.update_count = trace.fit_set, trace.update_count
-        self.active = trace.active
+        self.t = np.ascontiguousarray(t, dtype=float)
+        self.poses = np.ascontiguousarray(trace.poses, dtype=float)
+        self.body = np.ascontiguousarray(body, dtype=float)
+        self.fit_set = np.ascontiguousarray(trace.fit_set, dtype=np.bool_)
+        self.update_count = np.ascontiguousarray(trace.update_count, dtype=np.int64)
+        self.active = np.ascontiguousarray(trace.active, dtype=np.bool_)
         self.sigma2 = sigma * sigma
         self.cfg = cfg
         k_fit = self.fit_set.sum(axis=1)
         # samples whose step only carries the anchors' errors forward (no new world position,
         # pose fitted from >= 2 anchors now and at the next sample): the pose rows may go stale
-        self.skippable = (trace.update_count.max(axis=1, initial=0) == 0) & (k_fit >= 2)
+        self.skippable = (self.update_count.max(axis=1, initial=0) == 0) & (k_fit >= 2)
         self.skippable[:-1] &= k_fit[1:] >= 2
         self.skippable[-1] = False
         first = np.flatnonzero(self.active.any(axis=1))
         self.n_warmup = int(first[0]) if first.size else len(t)
-        self.middle = (body.shape[1] + 1) // 2  # n_segments // 2 for n - 1 joints
-        self.checkpoints: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._cursor: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.middle = (self.body.shape[1] + 1) // 2  # n_segments // 2 for n - 1 joints
+        self.noise = np.array(
+            [cfg.slip_sigma_m**2, cfg.single_anchor_sigma_rad**2, cfg.gap_sigma_m**2,
+             cfg.gap_sigma_rad**2, self.sigma2]
+        )  # fmt: skip
+        self.checkpoints: dict[int, np.ndarray] = {}
+        self._cursor: tuple[int, np.ndarray] | None = None
 
-    # state: (i, cov, joints) with no clone; clone handled in joint_pose_covariance
-    def _initial(self) -> tuple[np.ndarray, np.ndarray]:
-        joints = np.flatnonzero(self.active[0])
-        k = len(joints)
-        lmat = np.zeros((3 + 2 * k, self.body.shape[1]))
-        if k:
-            g = joint_position_jacobian(self.body[0], joints, self.middle)  # R = I at sample 0
-            lmat[3:] = g.reshape(2 * k, -1)
-        return self.sigma2 * lmat @ lmat.T, joints
-
-    def _step(self, i: int, cov: np.ndarray, joints: np.ndarray, base: int, need_pose: bool):
-        """Propagate from sample i - 1 to i. ``base`` = 3 (no clone) or 6 (with clone)."""
-        cfg = self.cfg
-        act, prev = self.active[i], self.active[i - 1]
-        if self.skippable[i] and not need_pose:
-            rows = base + 2 * np.searchsorted(joints, np.flatnonzero(act))
-            w = np.stack([rows, rows + 1], axis=1).ravel()
-            dist = float(np.hypot(*(self.poses[i, :2] - self.poses[i - 1, :2])))
-            if cfg.slip_sigma_m > 0 and dist > 0:
-                cov = cov.copy()
-                cov[w, w] += cfg.slip_sigma_m**2 * dist
-            keep = np.r_[np.arange(base), w]
-            return cov[np.ix_(keep, keep)], np.flatnonzero(act)
-        counts = self.update_count[i]
-        fit = np.flatnonzero(self.fit_set[i])
-        upd = np.flatnonzero(counts > 0)
-        keep = np.flatnonzero(act & prev & (counts == 0))
-        cont = np.flatnonzero(act & prev)
-        new_joints = np.flatnonzero(act)
-        pose = self.poses[i]
-        dt = float(self.t[i] - self.t[i - 1])
-        dist = float(np.hypot(*(pose[:2] - self.poses[i - 1, :2])))
-        rot = _rot(pose[2])
-        rs = rot @ _S
-        cov = cov.copy()
-        # process noise on the old state, before the map
-        if cont.size and cfg.slip_sigma_m > 0 and dist > 0:
-            rows = base + 2 * np.searchsorted(joints, cont)
-            diag = np.concatenate([rows, rows + 1])
-            cov[diag, diag] += cfg.slip_sigma_m**2 * dist
-        k = fit.size
-        if k == 1:
-            cov[2, 2] += cfg.single_anchor_sigma_rad**2 * dt
-        elif k == 0 and i > self.n_warmup:  # before the first anchor the pose IS the origin
-            cov[[0, 1, 2], [0, 1, 2]] += (
-                np.array([cfg.gap_sigma_m**2, cfg.gap_sigma_m**2, cfg.gap_sigma_rad**2]) * dt
-            )
-
+    def _initial(self) -> np.ndarray:
         nj = self.body.shape[1]
-        fmat = np.zeros((base + 2 * new_joints.size, cov.shape[0]))
-        lmat = np.zeros((fmat.shape[0], nj))
-        body = self.body[i]
-        # v_j = d(world position of joint j)/d(theta) = R S p_j
-        if k:
-            old_rows = base + 2 * np.searchsorted(joints, fit)
-            v = body[fit] @ rs.T  # (k, 2)
-            rg = np.einsum("ab,kbj->kaj", rot, joint_position_jacobian(body, fit, self.middle))
-        if k >= 2:
-            hmat = np.zeros((3, 3))
-            hmat[0, 0] = hmat[1, 1] = k
-            hmat[:2, 2] = hmat[2, :2] = v.sum(axis=0)
-            hmat[2, 2] = float(np.sum(v * v))
-            hinv = np.linalg.inv(hmat)
-            amat = hinv[None, :, :2] + hinv[None, :, 2, None] * v[:, None, :]  # (k, 3, 2)
-            cols = (old_rows[:, None] + np.arange(2)[None, :]).ravel()
-            fmat[:3, cols] = amat.transpose(1, 0, 2).reshape(3, 2 * k)
-            lmat[:3] = -np.einsum("kab,kbj->aj", amat, rg)
-        elif k == 1:
-            a = int(old_rows[0])
-            fmat[2, 2] = 1.0
-            fmat[:2, a : a + 2] = np.eye(2)
-            fmat[:2] -= np.outer(v[0], fmat[2])
-            lmat[:2] = -rg[0]
-        else:
-            fmat[:3, :3] = np.eye(3)
-        if base == 6:
-            fmat[3:6, 3:6] = np.eye(3)
-        if keep.size:  # established reference points keep their world-position errors
-            new_rows = base + 2 * np.searchsorted(new_joints, keep)
-            old_rows = base + 2 * np.searchsorted(joints, keep)
-            fmat[new_rows, old_rows] = 1.0
-            fmat[new_rows + 1, old_rows + 1] = 1.0
-        if upd.size:  # running mean of pose_i * body_i: the c-th sample enters with weight 1/c
-            c = counts[upd].astype(float)
-            rows = base + 2 * np.searchsorted(new_joints, upd)
-            vf = body[upd] @ rs.T
-            rgf = np.einsum("ab,kbj->kaj", rot, joint_position_jacobian(body, upd, self.middle))
-            for d in range(2):
-                fmat[rows + d] = (fmat[d] + vf[:, d, None] * fmat[2]) / c[:, None]
-                lmat[rows + d] = (lmat[d] + vf[:, d, None] * lmat[2] + rgf[:, d]) / c[:, None]
-            was = prev[upd]
-            if was.any():
-                old_rows = base + 2 * np.searchsorted(joints, upd[was])
-                keepw = (c[was] - 1.0) / c[was]
-                fmat[rows[was], old_rows] += keepw
-                fmat[rows[was] + 1, old_rows + 1] += keepw
-        # c_einsum, not BLAS: for these small matrices OpenBLAS's threads only cost time (4x
-        # slower on a loaded 2-core machine, measured)
-        cov = _ein("ik,jk->ij", _ein("ij,jk->ik", fmat, cov), fmat)
-        cov += self.sigma2 * _ein("ik,jk->ij", lmat, lmat)
-        return 0.5 * (cov + cov.T), new_joints
+        joints = np.flatnonzero(self.active[0])
+        lmat = np.zeros((6 + 2 * nj, nj))
+        if joints.size:
+            g = joint_position_jacobian(self.body[0], joints, self.middle)  # R = I at sample 0
+            rows = 6 + 2 * joints
+            lmat[rows], lmat[rows + 1] = g[:, 0], g[:, 1]
+        return self.sigma2 * lmat @ lmat.T
 
     def forward(self) -> None:
         """Start the replay: the state at sample 0. Later states are computed on demand."""
         self.checkpoints[0] = self._initial()
 
-    def _advance(self, i: int, cov: np.ndarray, joints: np.ndarray, base: int, target: int):
-        """Step from sample ``i`` to ``target``, storing checkpoints passed on the way."""
+    def _advance(self, i: int, cov: np.ndarray, target: int) -> np.ndarray:
+        """Step ``cov`` in place from sample ``i`` to ``target``, storing checkpoints passed."""
         every = self.cfg.checkpoint_every
         while i < target:
-            i += 1
-            at_checkpoint = i % every == 0 and i not in self.checkpoints
-            cov, joints = self._step(i, cov, joints, base, need_pose=i == target or at_checkpoint)
-            if at_checkpoint:
-                rest = np.r_[0:3, base : cov.shape[0]]  # without a clone
-                self.checkpoints[i] = (cov[np.ix_(rest, rest)], joints)
-        return cov, joints
+            stop = min(target, (i // every + 1) * every)
+            _propagate(
+                cov, i, stop, self.t, self.poses, self.body, self.active, self.fit_set,
+                self.update_count, self.skippable, self.noise, self.n_warmup, self.middle,
+            )  # fmt: skip
+            i = stop
+            if i % every == 0 and i not in self.checkpoints:
+                self.checkpoints[i] = cov.copy()
+        return cov
 
-    def _state_at(self, i0: int) -> tuple[np.ndarray, np.ndarray]:
-        """The state after sample ``i0`` with its pose block computed."""
+    def _state_at(self, i0: int) -> np.ndarray:
+        """The state after sample ``i0`` with its pose block computed (owned by the cursor)."""
         start = max(c for c in self.checkpoints if c <= i0)
         cur = self._cursor
         if cur is not None and start <= cur[0] <= i0:
-            i, cov, joints = cur
+            i, cov = cur
         else:
-            i = start
-            cov, joints = self.checkpoints[start]
-        cov, joints = self._advance(i, cov, joints, 3, i0)
-        self._cursor = (i0, cov, joints)
-        return cov, joints
+            i, cov = start, self.checkpoints[start].copy()
+        cov = self._advance(i, cov, i0)
+        self._cursor = (i0, cov)
+        return cov
 
     def pose_covariance(self, i: int) -> np.ndarray:
-        return self._state_at(i)[0][:3, :3].copy()
+        return self._state_at(i)[:3, :3].copy()
 
     def joint_pose_covariance(self, i0: int, i1: int) -> np.ndarray:
         """Covariance of the stacked pose errors ``[T_i0, T_i1]``, ``(6, 6)``."""
-        cov, joints = self._state_at(i0)
-        d = cov.shape[0]
-        order = np.r_[0:3, 0:3, 3:d]  # duplicate the pose block as the clone
-        cov, joints = self._advance(i0, cov[np.ix_(order, order)], joints, 6, i1)
-        rest = np.r_[0:3, 6 : cov.shape[0]]  # drop the clone: the state at i1, for the next call
-        self._cursor = (i1, cov[np.ix_(rest, rest)], joints)
+        cov = self._state_at(i0)
+        cov[3:6, :] = cov[0:3, :]  # clone the pose error at i0
+        cov[:, 3:6] = cov[:, 0:3]
+        cov = self._advance(i0, cov, i1)
+        self._cursor = (i1, cov)  # the clone rows are ignored by later calls
         idx = np.r_[3:6, 0:3]
         return cov[np.ix_(idx, idx)]
+
+
+@njit(cache=True)
+def _propagate(
+    cov, i, target, t, poses, body, active, fit_set, update_count, skippable, noise, n_warmup,
+    middle,
+):  # fmt: skip
+    """Propagate ``cov`` in place from sample ``i`` to ``target`` (pose rows valid there).
+
+    ``noise`` = slip^2 (m^2 per m), single-anchor heading (rad^2/s), gap (m^2/s, rad^2/s) and
+    joint-angle variances. A step maps the old state x to ``M x + L dq`` on the changed rows C
+    (pose, averaged reference points) with dq the white joint noise; rows outside C are kept.
+    """
+    nj = active.shape[1]
+    dim = cov.shape[0]
+    slip2, single2, gap_m2, gap_rad2, sigma2 = noise[0], noise[1], noise[2], noise[3], noise[4]
+    m_rows = np.zeros((3 + 2 * nj, dim))  # M over all columns (only the support is non-zero)
+    l_rows = np.zeros((3 + 2 * nj, nj))
+    rows = np.zeros(3 + 2 * nj, dtype=np.int64)  # global state index of each changed row
+    supp = np.zeros(dim, dtype=np.int64)
+    g = np.zeros((2, nj))
+    fit = np.zeros(nj, dtype=np.int64)
+    vx = np.zeros(nj)
+    vy = np.zeros(nj)
+    while i < target:
+        i += 1
+        dist = math.hypot(poses[i, 0] - poses[i - 1, 0], poses[i, 1] - poses[i - 1, 1])
+        slip = slip2 * dist if (slip2 > 0.0 and dist > 0.0) else 0.0
+        if skippable[i] and i != target:
+            for j in range(nj):
+                r = 6 + 2 * j
+                if active[i, j]:
+                    cov[r, r] += slip
+                    cov[r + 1, r + 1] += slip
+                elif active[i - 1, j]:
+                    cov[r : r + 2, :] = 0.0
+                    cov[:, r : r + 2] = 0.0
+            continue
+        # process noise on the old state, before the map
+        k = 0
+        for j in range(nj):
+            if active[i, j] and active[i - 1, j]:
+                r = 6 + 2 * j
+                cov[r, r] += slip
+                cov[r + 1, r + 1] += slip
+            if fit_set[i, j]:
+                fit[k] = j
+                k += 1
+        dt = t[i] - t[i - 1]
+        if k == 1:
+            cov[2, 2] += single2 * dt
+        elif k == 0 and i > n_warmup:  # before the first anchor the pose IS the origin
+            cov[0, 0] += gap_m2 * dt
+            cov[1, 1] += gap_m2 * dt
+            cov[2, 2] += gap_rad2 * dt
+        th = poses[i, 2]
+        c, s = math.cos(th), math.sin(th)
+        n_c = 3
+        m_rows[:, :] = 0.0
+        l_rows[:, :] = 0.0
+        for a in range(3):
+            rows[a] = a
+        n_s = 0
+        # pose rows: v_j = d(world position of joint j)/d(theta) = R S p_j
+        if k >= 2:
+            h00 = float(k)
+            h02 = h12 = h22 = 0.0
+            for f in range(k):
+                j = fit[f]
+                vx[f] = -s * body[i, j, 0] - c * body[i, j, 1]
+                vy[f] = c * body[i, j, 0] - s * body[i, j, 1]
+                h02 += vx[f]
+                h12 += vy[f]
+                h22 += vx[f] * vx[f] + vy[f] * vy[f]
+            hinv = np.linalg.inv(np.array([[h00, 0.0, h02], [0.0, h00, h12], [h02, h12, h22]]))
+            for f in range(k):
+                j = fit[f]
+                r = 6 + 2 * j
+                supp[n_s], supp[n_s + 1] = r, r + 1
+                n_s += 2
+                _rotated_jacobian(body, i, j, middle, c, s, g)
+                for a in range(3):
+                    a0 = hinv[a, 0] + hinv[a, 2] * vx[f]
+                    a1 = hinv[a, 1] + hinv[a, 2] * vy[f]
+                    m_rows[a, r] = a0
+                    m_rows[a, r + 1] = a1
+                    for q in range(nj):
+                        l_rows[a, q] -= a0 * g[0, q] + a1 * g[1, q]
+        elif k == 1:
+            j = fit[0]
+            r = 6 + 2 * j
+            v0x = -s * body[i, j, 0] - c * body[i, j, 1]
+            v0y = c * body[i, j, 0] - s * body[i, j, 1]
+            m_rows[2, 2] = 1.0
+            m_rows[0, r] = 1.0
+            m_rows[1, r + 1] = 1.0
+            m_rows[0, 2] = -v0x
+            m_rows[1, 2] = -v0y
+            supp[0], supp[1], supp[2] = 2, r, r + 1
+            n_s = 3
+            _rotated_jacobian(body, i, j, middle, c, s, g)
+            for q in range(nj):
+                l_rows[0, q] = -g[0, q]
+                l_rows[1, q] = -g[1, q]
+        else:
+            for a in range(3):
+                m_rows[a, a] = 1.0
+                supp[a] = a
+            n_s = 3
+        # running mean of pose_i * body_i: the c-th sample enters with weight 1/c
+        for j in range(nj):
+            cnt = update_count[i, j]
+            if cnt == 0:
+                continue
+            r = 6 + 2 * j
+            wf = 1.0 / cnt
+            ux = -s * body[i, j, 0] - c * body[i, j, 1]
+            uy = c * body[i, j, 0] - s * body[i, j, 1]
+            _rotated_jacobian(body, i, j, middle, c, s, g)
+            for d in range(2):
+                u = ux if d == 0 else uy
+                rows[n_c + d] = r + d
+                for col in range(n_s):
+                    q = supp[col]
+                    m_rows[n_c + d, q] = (m_rows[d, q] + u * m_rows[2, q]) * wf
+                for q in range(nj):
+                    l_rows[n_c + d, q] = (l_rows[d, q] + u * l_rows[2, q] + g[d, q]) * wf
+            if active[i - 1, j]:
+                m_rows[n_c, r] += (cnt - 1.0) * wf
+                m_rows[n_c + 1, r + 1] += (cnt - 1.0) * wf
+                supp[n_s], supp[n_s + 1] = r, r + 1
+                n_s += 2
+            n_c += 2
+        # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
+        mp = np.zeros((n_c, dim))
+        for a in range(n_c):
+            for col in range(n_s):
+                q = supp[col]
+                w = m_rows[a, q]
+                if w != 0.0:
+                    mp[a] += w * cov[q]
+        block = np.zeros((n_c, n_c))
+        for a in range(n_c):
+            for b in range(a, n_c):
+                acc = 0.0
+                for col in range(n_s):
+                    q = supp[col]
+                    acc += mp[a, q] * m_rows[b, q]
+                nz = 0.0
+                for q in range(nj):
+                    nz += l_rows[a, q] * l_rows[b, q]
+                acc += sigma2 * nz
+                block[a, b] = acc
+                block[b, a] = acc
+        for a in range(n_c):
+            cov[rows[a], :] = mp[a]
+            cov[:, rows[a]] = mp[a]
+        for a in range(n_c):
+            for b in range(n_c):
+                cov[rows[a], rows[b]] = block[a, b]
+        for j in range(nj):  # dropped reference points leave the state
+            if active[i - 1, j] and not active[i, j]:
+                r = 6 + 2 * j
+                cov[r : r + 2, :] = 0.0
+                cov[:, r : r + 2] = 0.0
+
+
+@njit(cache=True)
+def _rotated_jacobian(body, i, j, middle, c, s, out):
+    """``out`` = R(theta) @ joint_position_jacobian(body[i], [j], middle)[0], ``(2, J)``."""
+    nj = body.shape[1]
+    for q in range(nj):
+        if j < q < middle:
+            sign = 1.0
+        elif middle <= q < j:
+            sign = -1.0
+        else:
+            out[0, q] = out[1, q] = 0.0
+            continue
+        dx = sign * (body[i, j, 0] - body[i, q, 0])
+        dy = sign * (body[i, j, 1] - body[i, q, 1])
+        # S d = (-dy, dx), then rotate by theta
+        out[0, q] = c * -dy - s * dx
+        out[1, q] = s * -dy + c * dx
