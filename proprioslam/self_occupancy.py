@@ -27,6 +27,7 @@ __all__ = [
     "observation_samples",
     "place_self_occupancy",
     "transform_corners",
+    "union_footprints",
 ]
 
 
@@ -164,12 +165,148 @@ def _moved_mask(world_corners: np.ndarray, eps: float) -> np.ndarray:
     keep = np.ones((m, n), dtype=bool)
     if eps <= 0 or m == 0:
         return keep
-    last = world_corners[0].copy()
+    flat = world_corners.reshape(m, n, -1)  # (M, n, 8): x, y of the four corners
+    last = flat[0].copy()
+    eps2 = eps * eps
     for i in range(1, m):
-        moved = np.max(np.linalg.norm(world_corners[i] - last, axis=-1), axis=-1) >= eps
+        d = flat[i] - last
+        d *= d
+        moved = (d[:, 0::2] + d[:, 1::2]).max(axis=1) >= eps2  # farthest corner moved eps
         keep[i] = moved
-        last[moved] = world_corners[i][moved]
+        last[moved] = flat[i, moved]
     return keep
+
+
+INTERIOR_CELL_M = 0.01  # cell of the interior raster in `union_footprints` (speed only:
+#   the union is exact for any cell; measured on a 20 m run, 1-2 cm is the fastest)
+
+
+def _rectangles(corners: np.ndarray):
+    """Centre, unit axes and half-extents of footprint rectangles ``(F, 4, 2)``, and which
+    footprints really are rectangles (anything else is never taken as covering a cell)."""
+    ctr = corners.mean(axis=1)
+    e_u = corners[:, 0] - corners[:, 1]  # front-left minus back-left: along the segment
+    e_v = corners[:, 1] - corners[:, 2]  # back-left minus back-right: across it
+    len_u = np.linalg.norm(e_u, axis=1)
+    len_v = np.linalg.norm(e_v, axis=1)
+    tol = 1e-9 * np.maximum(1.0, np.abs(corners).max(axis=(1, 2)))
+    rect = (
+        (len_u > 0)
+        & (len_v > 0)
+        & (np.abs(np.einsum("ij,ij->i", e_u, e_v)) <= tol * (len_u + len_v))  # square corner
+        & (np.linalg.norm(corners[:, 3] - corners[:, 2] - e_u, axis=1) <= tol)  # parallelogram
+    )
+    safe_u, safe_v = np.where(rect, len_u, 1.0), np.where(rect, len_v, 1.0)
+    return ctr, e_u / safe_u[:, None], e_v / safe_v[:, None], 0.5 * len_u, 0.5 * len_v, rect
+
+
+def _row_intervals(ctr, u, v, half_u, half_v, y):
+    """x-range where the horizontal lines ``y`` ``(F, R)`` cross the rectangles (centre
+    ``ctr``, unit axes ``u``, ``v``, half-extents ``half_u``, ``half_v``, all per footprint):
+    ``(xmin, xmax)``, each (F, R), with xmin > xmax where a line misses its rectangle.
+
+    On a line, ``|(p - c) . u| <= half_u`` is an interval of x (or all or nothing when u is
+    vertical), and so is the v condition: the crossing is their intersection.
+    """
+    dy = y - ctr[:, 1, None]
+    xmin = np.full(y.shape, -np.inf)
+    xmax = np.full(y.shape, np.inf)
+    for ax, half in ((u, half_u), (v, half_v)):
+        ax_x, ax_y, hh = ax[:, 0, None], ax[:, 1, None], half[:, None]
+        level = dy * ax_y
+        steep = np.abs(ax_x) < 1e-12
+        safe = np.where(steep, 1.0, ax_x)
+        e0, e1 = (-hh - level) / safe, (hh - level) / safe
+        lo_x, hi_x = np.minimum(e0, e1), np.maximum(e0, e1)
+        miss = steep & (np.abs(level) > hh)
+        lo_x = np.where(steep, np.where(miss, np.inf, -np.inf), lo_x)
+        hi_x = np.where(steep, np.where(miss, -np.inf, np.inf), hi_x)
+        xmin, xmax = np.maximum(xmin, lo_x), np.minimum(xmax, hi_x)
+    xmin, xmax = xmin + ctr[:, 0, None], xmax + ctr[:, 0, None]
+    empty = (half_u <= 0) | (half_v <= 0)
+    xmin[empty], xmax[empty] = np.inf, -np.inf
+    return xmin, xmax
+
+
+def _interior_cells(corners: np.ndarray, cell: float):
+    """Cells lying wholly inside at least one footprint, and the footprints lying wholly in
+    such cells.
+
+    Returns ``(covered (H, W) bool, origin (2,), redundant (F,) bool)``. A cell lies inside a
+    rectangle when its centre lies in the rectangle shrunk by the cell's half-extents along
+    the rectangle's axes; a footprint is redundant when every cell whose centre lies in the
+    rectangle grown by those half-extents (a superset of the cells it touches, by separating
+    axes) is covered. Covered cells lie inside the union and a redundant footprint lies in
+    covered cells, so union(footprints) = union(covered cells, other footprints), exactly.
+    Both tests run row by row of cells (scanlines), so the cost grows with the footprints'
+    extent in cells, not its square.
+    """
+    ctr, u, v, a, b, rect = _rectangles(corners)
+    h = 0.5 * cell
+    su = h * np.abs(u).sum(axis=1)  # half-extent of a cell along u
+    sv = h * np.abs(v).sum(axis=1)
+    margin = 1e-9
+    lo = corners.min(axis=(0, 1)) - 2.0 * cell
+    nx, ny = (np.floor((corners.max(axis=(0, 1)) - lo) / cell).astype(np.int64) + 3).tolist()
+    row0 = np.floor((corners[:, :, 1].min(axis=1) - lo[1]) / cell).astype(np.int64) - 1
+    n_rows = int(np.ceil(np.ptp(corners[:, :, 1], axis=1).max() / cell)) + 3
+    rows = row0[:, None] + np.arange(n_rows)[None, :]  # (F, R)
+    y = lo[1] + (rows + 0.5) * cell
+    valid = rows < ny
+
+    def columns(half_u, half_v, grow):
+        xmin, xmax = _row_intervals(ctr, u, v, half_u, half_v, y)
+        c0 = np.ceil((xmin - grow - lo[0]) / cell - 0.5)
+        c1 = np.floor((xmax + grow - lo[0]) / cell - 0.5)
+        ok = valid & (c0 <= c1)
+        c0 = np.clip(np.where(ok, c0, 0), 0, nx - 1).astype(np.int64)
+        c1 = np.clip(np.where(ok, c1, -1), -1, nx - 1).astype(np.int64)
+        return c0, c1, ok & (c0 <= c1)
+
+    inner = np.where(rect, a - su - margin, -1.0), np.where(rect, b - sv - margin, -1.0)
+    c0, c1, ok = columns(*inner, -margin)
+    r_ok = rows[ok]
+    starts = r_ok * (nx + 1) + c0[ok]
+    stops = r_ok * (nx + 1) + c1[ok] + 1
+    size = ny * (nx + 1)
+    delta = np.bincount(starts, minlength=size) - np.bincount(stops, minlength=size)
+    covered = np.cumsum(delta.reshape(ny, nx + 1), axis=1)[:, :nx] > 0
+    prefix = np.zeros((ny, nx + 1), dtype=np.int64)
+    np.cumsum(covered, axis=1, out=prefix[:, 1:])
+    t0, t1, t_ok = columns(a + su + margin, b + sv + margin, margin)
+    rr = np.where(t_ok, rows, 0)
+    n_cov = prefix[rr, t1 + 1] - prefix[rr, t0]
+    redundant = np.where(t_ok, n_cov == t1 - t0 + 1, True).all(axis=1)
+    # a footprint that reaches past the window of rows cannot be proven inside
+    redundant &= rect & (rows[:, -1] >= np.floor((corners[:, :, 1].max(axis=1) - lo[1]) / cell))
+    return covered, lo, redundant
+
+
+def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> BaseGeometry:
+    """The exact union of footprint quadrilaterals ``(F, 4, 2)``, fast for heavy overlap.
+
+    Why: tens of thousands of overlapping footprints make a plain ``union_all`` spend seconds
+    on polygons deep inside the free space. Cells wholly inside some footprint are merged as
+    row strips first, footprints wholly inside those cells are skipped (see
+    `_interior_cells`), and only the strips and the remaining footprints near the free
+    space's edges go to GEOS: the same set, at a fraction of the cost.
+    """
+    corners = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
+    if corners.shape[0] == 0:
+        return shapely.Polygon()
+    if cell <= 0 or corners.shape[0] < 64:
+        return shapely.union_all(shapely.polygons(corners))
+    covered, lo, redundant = _interior_cells(corners, cell)
+    padded = np.zeros((covered.shape[0], covered.shape[1] + 2), dtype=np.int8)
+    padded[:, 1:-1] = covered
+    step = np.diff(padded, axis=1)
+    rows, start = np.nonzero(step == 1)  # row-major order: starts and ends pair up
+    _, stop = np.nonzero(step == -1)
+    strips = shapely.box(
+        lo[0] + start * cell, lo[1] + rows * cell, lo[0] + stop * cell, lo[1] + (rows + 1) * cell
+    )
+    rest = shapely.polygons(corners[~redundant])
+    return shapely.union_all(np.concatenate([strips, rest]))
 
 
 def fill_small_holes(geom: BaseGeometry, min_area: float) -> BaseGeometry:
@@ -198,8 +335,7 @@ def free_space(world_corners: np.ndarray, cfg: SelfOccupancyConfig | None = None
     if world_corners.shape[0] == 0:
         return shapely.Polygon()
     keep = _moved_mask(world_corners, cfg.dedup_m)
-    polys = shapely.polygons(world_corners[keep])
-    union = shapely.union_all(polys)
+    union = union_footprints(world_corners[keep])
     if cfg.min_hole_m2 > 0:
         union = fill_small_holes(union, cfg.min_hole_m2)
     if cfg.simplify_m > 0:

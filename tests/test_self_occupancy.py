@@ -11,12 +11,14 @@ from proprioslam.evaluation.map_metrics import map_metrics
 from proprioslam.robot import compose, footprint_corners
 from proprioslam.self_occupancy import (
     SelfOccupancyConfig,
+    _interior_cells,
     collect_self_occupancy,
     fill_small_holes,
     free_space,
     nearest_node,
     observation_samples,
     place_self_occupancy,
+    union_footprints,
 )
 
 
@@ -120,3 +122,55 @@ def test_bad_inputs_fail_clearly(run):
     occ = collect_self_occupancy(run.t, run.measured, run.poses, _nodes(run.t.size), ROBOT)
     with pytest.raises(ValueError, match="node poses"):
         place_self_occupancy(occ, run.poses[:2])
+
+
+def _random_footprints(seed: int, n: int) -> np.ndarray:
+    """Heavily overlapping rectangles along a band, like a body sweeping a tube."""
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack(
+        [rng.uniform(0.0, 3.0, n), rng.uniform(-0.15, 0.15, n), rng.uniform(-np.pi, np.pi, n)]
+    )
+    return footprint_corners(poses, ROBOT.segment_length, ROBOT.segment_width)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("cell", [0.01, 0.025])
+def test_fast_union_equals_the_plain_union(seed, cell):
+    corners = _random_footprints(seed, 1200)
+    plain = shapely.union_all(shapely.polygons(corners))
+    fast = union_footprints(corners, cell=cell)
+    assert fast.symmetric_difference(plain).area < 1e-10
+    assert fast.area == pytest.approx(plain.area, rel=1e-12)
+    # the interior raster really skipped footprints (the point of it) ...
+    _, _, redundant = _interior_cells(corners, cell)
+    assert redundant.mean() > 0.3
+    # ... and never one that reaches outside the covered cells
+    covered, lo, _ = _interior_cells(corners, cell)
+    rows, cols = np.nonzero(covered)
+    cells = shapely.box(
+        lo[0] + cols * cell,
+        lo[1] + rows * cell,
+        lo[0] + (cols + 1) * cell,
+        lo[1] + (rows + 1) * cell,
+    )
+    inside = shapely.union_all(cells)
+    assert shapely.difference(inside, plain).area < 1e-10  # covered cells lie in the union
+    kept_out = shapely.polygons(corners[redundant])
+    assert shapely.difference(shapely.union_all(kept_out), inside).area < 1e-10
+
+
+def test_fast_union_of_a_known_square_and_of_non_rectangles():
+    # four 1 x 1 squares tiling a 2 x 2 square, plus many small ones inside: area exactly 4
+    big = np.array([[[1, 1], [0, 1], [0, 0], [1, 0]]], float)
+    tiles = np.concatenate([big + [dx, dy] for dx in (0, 1) for dy in (0, 1)])
+    small = footprint_corners(
+        np.column_stack([np.linspace(0.2, 1.8, 200), np.full(200, 1.0), np.zeros(200)]), 0.1, 0.1
+    )
+    union = union_footprints(np.concatenate([tiles, small]), cell=0.05)
+    assert union.area == pytest.approx(4.0, abs=1e-12)
+    assert union.equals(shapely.box(0, 0, 2, 2))
+    # a quadrilateral that is not a rectangle is never used as covering: still exact
+    kite = np.array([[[1.0, 0.0], [0.0, 0.6], [-1.0, 0.0], [0.0, -0.2]]]) * 0.1
+    mixed = np.concatenate([np.repeat(kite, 80, axis=0), small[:10]])
+    plain = shapely.union_all(shapely.polygons(mixed))
+    assert union_footprints(mixed, cell=0.005).symmetric_difference(plain).area < 1e-12
