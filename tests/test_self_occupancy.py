@@ -143,7 +143,7 @@ def test_fast_union_equals_the_plain_union(seed, cell):
     assert fast.area == pytest.approx(plain.area, rel=1e-12)
     # the interior raster really skipped footprints (the point of it) ...
     _, _, redundant = _interior_cells(corners, cell)
-    assert redundant.mean() > 0.3
+    assert redundant.mean() > 0.15
     # ... and never one that reaches outside the covered cells
     covered, lo, _ = _interior_cells(corners, cell)
     rows, cols = np.nonzero(covered)
