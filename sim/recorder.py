@@ -3,7 +3,8 @@
 The writer is opened once the tube exists (``simulate``'s ``on_start``), so every metadata
 record is complete from the first byte: `robot`, `gait`, `prior` (the tube-width bounds the
 robot may know, as in the paper), `tube` (generator parameters, seed, exact wall polylines),
-`sim` (physics settings, package versions, the command line). Every control-rate sample goes to
+`sim` (physics settings, the sensor model and any per-joint biases it drew, package versions,
+the command line). Every control-rate sample goes to
 `/joint_states`; ground truth at ``ground_truth_rate_hz`` and always the last sample.
 
 Ctrl-C (SIGINT) asks the simulation to stop at the next sample, and the file is finished
@@ -95,7 +96,7 @@ def record(
     state["wall_first"] = time.perf_counter()
     report_every = 0.5  # s of simulated time between progress reports
     sim_record = {
-        **sim_metadata(sim_cfg),
+        **sim_metadata(sim_cfg, robot.n_segments - 1),
         "command_line": list(sys.argv if command_line is None else command_line),
         "ground_truth_rate_hz": ground_truth_rate_hz,
     }

@@ -130,7 +130,8 @@ def _blocky_margin(cfg: TubeConfig) -> float:
     if cfg.turn_max_deg > 0:
         sagitta = b_max**2 / (8.0 * (cfg.min_radius - 0.5 * cfg.width_max))
     tilt = 2.0 * cfg.roughness_amplitude / b_min
-    return sagitta + 0.75 * cfg.width_max * tilt**2 + 1e-3
+    slack = 1e-3 if sagitta > 0 or tilt > 0 else 0.0
+    return sagitta + 0.75 * cfg.width_max * tilt**2 + slack
 
 
 def _width_margin(cfg: TubeConfig) -> float:

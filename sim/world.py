@@ -40,6 +40,7 @@ __all__ = [
     "SimResult",
     "anchor_slip",
     "import_pybullet",
+    "joint_bias",
     "simulate",
     "simulate_tube",
 ]
@@ -74,6 +75,7 @@ class SimConfig:
     snake_friction: float = 1.0  # Bullet multiplies it with the wall's
     joint_noise_std_deg: float = 0.0  # sensor model: Gaussian noise on measured angles
     joint_bias_deg: float = 0.0  # constant offset on every measured angle
+    joint_bias_std_deg: float = 0.0  # per-joint offsets, drawn once per run: N(0, std), seeded
     joint_quantisation_deg: float = 0.0  # encoder step; 0 = exact
     seed: int = 0  # sensor noise seed
 
@@ -86,6 +88,10 @@ class SimConfig:
             )
         if self.solver_iterations < 1 or self.stall_cycles < 1 or self.max_time <= 0:
             raise ValueError("solver_iterations, stall_cycles and max_time must be positive")
+        for name in ("joint_noise_std_deg", "joint_bias_std_deg", "joint_quantisation_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"sensor {name} must be >= 0, got {value!r}")
 
     @property
     def steps_per_tick(self) -> int:
@@ -150,15 +156,23 @@ def import_pybullet():
     return pybullet
 
 
-def sim_metadata(sim: SimConfig) -> dict:
-    """The `sim` record: settings plus the versions that produced the physics."""
+def sim_metadata(sim: SimConfig, n_joints: int | None = None) -> dict:
+    """The `sim` record: settings plus the versions that produced the physics.
+
+    With ``n_joints`` and a per-joint bias, the drawn offsets are recorded too
+    (``joint_bias_per_joint_deg``, joint 0 first): ground truth for sensor-model studies.
+    """
     import importlib.metadata as md
 
     versions = {}
     for pkg in ("pybullet", "numpy", "scipy"):
         with contextlib.suppress(md.PackageNotFoundError):
             versions[pkg] = md.version(pkg)
-    return {**sim.to_dict(), "versions": versions, "python": sys.version.split()[0]}
+    record = {**sim.to_dict(), "versions": versions, "python": sys.version.split()[0]}
+    if n_joints is not None and sim.joint_bias_std_deg > 0:
+        bias = np.degrees(joint_bias(sim, n_joints))
+        record["joint_bias_per_joint_deg"] = [round(float(b), 9) for b in bias]
+    return record
 
 
 class _World:
@@ -298,16 +312,32 @@ class _World:
         return out
 
 
+def joint_bias(sim: SimConfig, n_joints: int) -> np.ndarray:
+    """The sensor's bias of every joint (rad): the constant ``joint_bias_deg`` plus, per joint,
+    a fixed offset drawn from N(0, ``joint_bias_std_deg``), as a real encoder's calibration
+    error. Drawn from its own stream of ``sim.seed``, so adding it leaves the noise unchanged."""
+    bias = np.full(n_joints, math.radians(sim.joint_bias_deg))
+    if sim.joint_bias_std_deg > 0:
+        rng = np.random.default_rng([sim.seed, 1])
+        bias = bias + rng.normal(0.0, math.radians(sim.joint_bias_std_deg), size=n_joints)
+    return bias
+
+
 class _Sensor:
     """Measured joint angles: exact by default; noise, bias and quantisation in degrees."""
 
-    def __init__(self, sim: SimConfig) -> None:
+    def __init__(self, sim: SimConfig, n_joints: int | None = None) -> None:
+        self.sim = sim
         self.rng = np.random.default_rng(sim.seed)
         self.std = math.radians(sim.joint_noise_std_deg)
-        self.bias = math.radians(sim.joint_bias_deg)
         self.step = math.radians(sim.joint_quantisation_deg)
+        self.bias: np.ndarray | None = None if n_joints is None else joint_bias(sim, n_joints)
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
+        if self.bias is None:  # one draw per sensor, for the joints it first sees
+            self.bias = joint_bias(self.sim, q.shape[-1])
+        elif self.bias.shape[-1] != q.shape[-1]:
+            raise ValueError(f"sensor has {self.bias.shape[-1]} joints, got {q.shape[-1]}")
         out = q + self.bias
         if self.std > 0:
             out = out + self.rng.normal(0.0, self.std, size=q.shape)
@@ -360,7 +390,7 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
     n = robot.n_segments
     period = 1.0 / sim.control_rate_hz
     k_step = sim.steps_per_tick
-    sensor = _Sensor(sim)
+    sensor = _Sensor(sim, n - 1)
 
     # Start procedure: ramp from straight to the gait's t = 0 shape (smoothstep), then hold.
     shape0, _ = commanded_angles(gait, n, 0.0)

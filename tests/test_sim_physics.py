@@ -58,11 +58,15 @@ def test_sdf_file_size_matches_its_header() -> None:
     assert len(data) == expected
 
 
-def test_bullet_reads_the_sdf_as_the_tube_field() -> None:
+@pytest.mark.parametrize("wall_style", ["smooth", "blocky"])
+def test_bullet_reads_the_sdf_as_the_tube_field(wall_style: str) -> None:
     """A box pushed into a rough, curved wall: Bullet's contact depth and normal are the
-    field's value and gradient at the box's deepest lower corner (checks layout and sign)."""
+    field's value and gradient at the box's deepest lower corner (checks layout and sign).
+    Blocky walls are the same one field, corners included."""
     p = import_pybullet()
-    tube = generate_tube(TubeConfig(seed=3, length=4.0, roughness_amplitude=0.005))
+    tube = generate_tube(
+        TubeConfig(seed=3, length=4.0, roughness_amplitude=0.005, wall_style=wall_style)
+    )
     client = p.connect(p.DIRECT)
     try:
         with tempfile.TemporaryDirectory() as tmp:
