@@ -63,6 +63,13 @@ def test_contact_precision_and_recall_by_hand():
     # a contact just within tolerance counts, just outside does not
     edge = np.array([[4.0, W / 2 - 0.049], [6.0, W / 2 - 0.051]])
     assert map_metrics(shapely.Polygon(), edge, LEFT, RIGHT, BODY, cfg).contact_precision == 0.5
+    # between wall samples the sampled distance overestimates by up to half a step: those
+    # contacts are decided on the exact distance (0.1 mm either side of the tolerance)
+    x = 4.0 + np.linspace(0.001, 0.009, 9)
+    inside = np.column_stack([x, np.full(9, W / 2 - 0.0499)])
+    outside = np.column_stack([x + 1.0, np.full(9, -W / 2 + 0.0501)])
+    m = map_metrics(shapely.Polygon(), np.vstack([inside, outside]), LEFT, RIGHT, BODY, cfg)
+    assert m.contact_precision == 0.5
 
 
 def test_to_frame_and_report_keys():
@@ -90,3 +97,26 @@ def test_holes_are_unknown_pockets_not_claimed_walls():
     assert b.deviation == pytest.approx(a.deviation)
     assert b.coverage == pytest.approx(a.coverage)
     assert b.free_space_iou == pytest.approx(a.free_space_iou - 0.05 / (6 * W), abs=1e-3)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_wall_range_of_many_points_equals_the_brute_force_projection(seed):
+    # a winding wall (a U-bend, so the wall comes back near itself) and ~60k body points
+    from scipy.spatial import cKDTree
+
+    from proprioslam.evaluation.map_metrics import _line_points, _nearest_extremes, _wall_range
+
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, 3.0 * np.pi, 400)
+    wall = np.column_stack([2.0 * np.cos(s), 2.0 * np.sin(s) + 0.3 * s])
+    pts = wall[rng.integers(50, 300, 60_000)] + rng.normal(0.0, 0.15, (60_000, 2))
+    line = shapely.LineString(wall)
+    d = np.linspace(0.0, line.length, int(np.ceil(line.length / 0.005)) + 1)
+    samples = _line_points(wall, d)
+    # numpy interpolation = GEOS interpolation
+    geos = shapely.get_coordinates(shapely.line_interpolate_point(line, d))
+    assert np.abs(samples - geos).max() < 1e-9
+    tree = cKDTree(samples)
+    _, idx = tree.query(pts)
+    assert _nearest_extremes(tree, pts) == (idx.min(), idx.max())
+    assert _wall_range(line, pts) == (d[idx.min()], d[idx.max()])

@@ -95,12 +95,78 @@ def tube_polygon(left: np.ndarray, right: np.ndarray) -> Polygon:
     return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
 
 
-def _wall_range(wall: LineString, pts: np.ndarray, step: float = 0.005) -> tuple[float, float]:
+def _line_points(coords: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Points at arc lengths ``d`` along the polyline ``coords`` (numpy, no per-point GEOS)."""
+    coords = np.asarray(coords, dtype=float)[:, :2]
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(coords, axis=0).T))]
+    d = np.clip(d, 0.0, s[-1])
+    seg = np.clip(np.searchsorted(s, d, side="right") - 1, 0, max(coords.shape[0] - 2, 0))
+    seg_len = s[seg + 1] - s[seg] if coords.shape[0] > 1 else np.zeros_like(d)
+    frac = np.divide(d - s[seg], seg_len, out=np.zeros_like(d), where=seg_len > 0)
+    if coords.shape[0] == 1:
+        return np.repeat(coords, d.size, axis=0)
+    return coords[seg] + frac[:, None] * (coords[seg + 1] - coords[seg])
+
+
+class _BinnedPoints:
+    """Points binned into squares once, for `_nearest_extremes` on several walls."""
+
+    def __init__(self, pts: np.ndarray, cell: float = 0.1) -> None:
+        self.pts = pts
+        xs, ys = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+        lo = np.array([xs.min(), ys.min()])
+        span = np.array([xs.max(), ys.max()]) - lo
+        self.cell = max(cell, float(np.sqrt(span[0] * span[1] / 4e6)))  # at most ~4M bins
+        self.nx, self.ny = (np.floor(span / self.cell).astype(np.int64) + 1).tolist()
+        ix = ((xs - lo[0]) * (1.0 / self.cell)).astype(np.int64)  # >= 0: floor
+        iy = ((ys - lo[1]) * (1.0 / self.cell)).astype(np.int64)
+        np.minimum(ix, self.nx - 1, out=ix)
+        np.minimum(iy, self.ny - 1, out=iy)
+        self.flat = ix * self.ny + iy
+        self.bins = np.flatnonzero(np.bincount(self.flat, minlength=self.nx * self.ny))
+        ij = np.column_stack([self.bins // self.ny, self.bins % self.ny])
+        self.centres = lo + (ij + 0.5) * self.cell
+        self.subsample = pts[:: max(1, pts.shape[0] // 5000)]
+
+
+def _nearest_extremes(tree: cKDTree, pts: np.ndarray | _BinnedPoints) -> tuple[int, int]:
+    """Smallest and largest index of the tree point nearest to any of ``pts``: the same as
+    ``tree.query(pts)[1].min()`` and ``.max()``, without querying every point.
+
+    Why: the body points of a 20 m run are about a million. They are binned into squares; a
+    square's centre c with nearest-sample distance d_c bounds the nearest sample of any point
+    in the square to within d_c + 2 r of c (r the square's half-diagonal), so only squares
+    whose bound reaches beyond the extremes found on a subsample need exact queries.
+    """
+    if not isinstance(pts, _BinnedPoints):
+        if pts.shape[0] <= 20000:
+            _, idx = tree.query(pts)
+            return int(idx.min()), int(idx.max())
+        pts = _BinnedPoints(pts)
+    d_c, _ = tree.query(pts.centres)
+    reach = d_c + 2.0 * (pts.cell * np.sqrt(0.5)) + 1e-12
+    near = tree.query_ball_point(pts.centres, reach)
+    bin_lo = np.array([min(ix) for ix in near])
+    bin_hi = np.array([max(ix) for ix in near])
+    _, idx = tree.query(pts.subsample)  # bounds to beat
+    best_lo, best_hi = int(idx.min()), int(idx.max())
+    candidate = np.zeros(pts.nx * pts.ny, dtype=bool)
+    candidate[pts.bins[(bin_lo < best_lo) | (bin_hi > best_hi)]] = True
+    sel = pts.pts[candidate[pts.flat]]
+    if sel.shape[0]:
+        _, idx = tree.query(sel)
+        best_lo, best_hi = min(best_lo, int(idx.min())), max(best_hi, int(idx.max()))
+    return best_lo, best_hi
+
+
+def _wall_range(
+    wall: LineString, pts: np.ndarray | _BinnedPoints, step: float = 0.005
+) -> tuple[float, float]:
     """Arc-length range on ``wall`` of the points' projections (to within ``step``)."""
     d = np.linspace(0.0, wall.length, max(2, int(math.ceil(wall.length / step)) + 1))
-    samples = shapely.get_coordinates(shapely.line_interpolate_point(wall, d))
-    _, idx = cKDTree(samples).query(pts)
-    return float(d[idx.min()]), float(d[idx.max()])
+    samples = _line_points(np.asarray(wall.coords), d)
+    i_lo, i_hi = _nearest_extremes(cKDTree(samples), pts)
+    return float(d[i_lo]), float(d[i_hi])
 
 
 def traversed_tube(
@@ -112,6 +178,8 @@ def traversed_tube(
     corners at every ground-truth sample); their projections on each wall bound the stretch.
     """
     pts = np.asarray(body_points, dtype=float).reshape(-1, 2)
+    if pts.shape[0] > 20000:
+        pts = _BinnedPoints(pts)
     lw, rw = LineString(left), LineString(right)
     la, lb = _wall_range(lw, pts)
     ra, rb = _wall_range(rw, pts)
@@ -127,7 +195,7 @@ def _sample_line(geom: BaseGeometry, step: float) -> np.ndarray:
         if line.is_empty or line.length == 0:
             continue
         d = np.linspace(0.0, line.length, max(2, int(math.ceil(line.length / step)) + 1))
-        out.append(shapely.get_coordinates(shapely.line_interpolate_point(line, d)))
+        out.append(_line_points(np.asarray(line.coords), d))
     return np.vstack(out) if out else np.zeros((0, 2))
 
 
@@ -141,6 +209,28 @@ def outer_boundary(geom: BaseGeometry) -> MultiLineString:
     return MultiLineString(rings)
 
 
+@dataclass
+class _Truth:
+    """What every map of one run is compared with: computed once for raw and optimised."""
+
+    tube: Polygon
+    traversed: Polygon
+    walls: tuple[LineString, LineString]
+    wall_tree: cKDTree
+    traversed_wall_pts: np.ndarray
+
+
+def _truth(left, right, body_points, cfg: MapMetricsConfig) -> _Truth:
+    trav, lsub, rsub = traversed_tube(left, right, body_points)
+    walls = LineString(np.asarray(left, float)), LineString(np.asarray(right, float))
+    wall_pts = np.vstack([_sample_line(w, cfg.sample_step_m) for w in walls])
+    trav_wall_pts = np.vstack(
+        [_sample_line(lsub, cfg.sample_step_m), _sample_line(rsub, cfg.sample_step_m)]
+    )
+    shapely.prepare(trav)
+    return _Truth(tube_polygon(left, right), trav, walls, cKDTree(wall_pts), trav_wall_pts)
+
+
 def map_metrics(
     free_space_geom: BaseGeometry,
     contacts: np.ndarray,
@@ -151,30 +241,32 @@ def map_metrics(
 ) -> MapMetrics:
     """All map figures for one map, in the ground truth's world frame."""
     cfg = cfg or MapMetricsConfig()
+    return _map_metrics(free_space_geom, contacts, _truth(left, right, body_points, cfg), cfg)
+
+
+def _map_metrics(
+    free_space_geom: BaseGeometry, contacts: np.ndarray, truth: _Truth, cfg: MapMetricsConfig
+) -> MapMetrics:
     contacts = np.asarray(contacts, dtype=float).reshape(-1, 2)
-    tube = tube_polygon(left, right)
-    trav, lsub, rsub = traversed_tube(left, right, body_points)
+    trav, walls, wall_tree = truth.traversed, truth.walls, truth.wall_tree
+    trav_wall_pts = truth.traversed_wall_pts
     free = free_space_geom if free_space_geom is not None else Polygon()
     inter = free.intersection(trav).area
-    union = free.union(trav).area
+    union = free.area + trav.area - inter
     iou = inter / union if union > 0 else float("nan")
-    outside = free.difference(tube).area
+    outside = free.difference(truth.tube).area
 
-    walls = LineString(np.asarray(left, float)), LineString(np.asarray(right, float))
-    wall_pts = np.vstack([_sample_line(w, cfg.sample_step_m) for w in walls])
-    wall_tree = cKDTree(wall_pts)
-    trav_wall_pts = np.vstack(
-        [_sample_line(lsub, cfg.sample_step_m), _sample_line(rsub, cfg.sample_step_m)]
-    )
     if contacts.shape[0]:
         d_contact, _ = wall_tree.query(contacts)
-        # the sampled wall is within step/2 of the true one: exact distance on the lines
-        near = d_contact <= cfg.contact_tol_m + cfg.sample_step_m
-        exact = np.minimum(
-            shapely.distance(walls[0], shapely.points(contacts[near])),
-            shapely.distance(walls[1], shapely.points(contacts[near])),
-        )
-        precision = float(np.sum(exact <= cfg.contact_tol_m)) / contacts.shape[0]
+        # the sampled wall is within step/2 of the true one (d_true <= d_sampled <=
+        # d_true + step/2): only contacts in between need the exact distance to the lines
+        ok = d_contact <= cfg.contact_tol_m
+        unsure = ~ok & (d_contact <= cfg.contact_tol_m + 0.5 * cfg.sample_step_m + 1e-12)
+        if unsure.any():
+            pts = shapely.points(contacts[unsure])
+            exact = np.minimum(shapely.distance(walls[0], pts), shapely.distance(walls[1], pts))
+            ok[unsure] = exact <= cfg.contact_tol_m
+        precision = float(np.sum(ok)) / contacts.shape[0]
         d_recall, _ = cKDTree(contacts).query(trav_wall_pts)
         recall = float(np.mean(d_recall <= cfg.recall_radius_m))
     else:
@@ -212,10 +304,10 @@ def evaluate_maps(
 ) -> dict[str, float]:
     """Flat report keys for several maps, e.g. ``{"raw": (free, contacts), "optimised": ...}``
     gives ``free_space_iou_raw``, ``contact_precision_optimised``, ..."""
+    cfg = cfg or MapMetricsConfig()
+    truth = _truth(left, right, body_points, cfg)  # the same for every map: computed once
     out: dict[str, float] = {}
     for name, (free, contacts) in maps.items():
-        for key, value in (
-            map_metrics(free, contacts, left, right, body_points, cfg).to_dict().items()
-        ):
+        for key, value in _map_metrics(free, contacts, truth, cfg).to_dict().items():
             out[f"{key}_{name}"] = value
     return out
