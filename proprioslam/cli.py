@@ -220,6 +220,12 @@ def record_command(
     roughness_wavelength: float | None = typer.Option(
         None, "--roughness-wavelength", help="Wall bump wavelength (m)."
     ),
+    wall_style: str | None = typer.Option(
+        None, "--wall-style", help="Walls: smooth (bumps) or blocky (straight pieces, corners)."
+    ),
+    block_length: float | None = typer.Option(
+        None, "--block-length", help="Blocky walls: length of a straight piece (m)."
+    ),
     wall_friction: float | None = typer.Option(
         None, "--wall-friction", help="Wall friction coefficient."
     ),
@@ -250,6 +256,9 @@ def record_command(
     ),
     joint_bias_deg: float | None = typer.Option(
         None, "--joint-bias-deg", help="Sensor bias (deg)."
+    ),
+    joint_bias_std_deg: float | None = typer.Option(
+        None, "--joint-bias-std-deg", help="Sensor: per-joint random bias, std (deg)."
     ),
     joint_quantisation_deg: float | None = typer.Option(
         None, "--joint-quantisation-deg", help="Encoder step (deg); 0 = exact."
@@ -297,6 +306,8 @@ def record_command(
                 width_max=width_max,
                 roughness_amplitude=roughness,
                 roughness_wavelength=roughness_wavelength,
+                wall_style=wall_style,
+                block_length=block_length,
                 wall_friction=wall_friction,
                 floor_friction=floor_friction,
             )
@@ -319,6 +330,7 @@ def record_command(
                 max_time=max_time,
                 joint_noise_std_deg=joint_noise_deg,
                 joint_bias_deg=joint_bias_deg,
+                joint_bias_std_deg=joint_bias_std_deg,
                 joint_quantisation_deg=joint_quantisation_deg,
                 seed=noise_seed,
             )
