@@ -11,14 +11,14 @@ from __future__ import annotations
 import base64
 import json
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 import shapely
-from shapely.geometry import LineString, MultiLineString, MultiPoint, mapping
+from shapely.geometry import mapping
 from shapely.geometry.base import BaseGeometry
 
 from proprioslam.atomic import atomic_write
@@ -58,14 +58,10 @@ def write_tum(path: str | Path, t: np.ndarray, poses: np.ndarray) -> Path:
     t = np.asarray(t, dtype=float).reshape(-1)
     poses = _check_poses(poses, t.size)
     half = 0.5 * poses[:, 2]
-    zeros = np.zeros_like(half)
-    table = np.column_stack(
-        [t, poses[:, 0], poses[:, 1], zeros, zeros, zeros, np.sin(half), np.cos(half)]
-    )
-    lines = "".join(
-        f"{r[0]:.9f} {r[1]:.9f} {r[2]:.9f} {r[3]:.1f} {r[4]:.1f} {r[5]:.1f} {r[6]:.9f} {r[7]:.9f}\n"
-        for r in table
-    )
+    # z, qx, qy are zero: written as constants ("0.0"), one %-format per line (fast)
+    fmt = "%.9f %.9f %.9f 0.0 0.0 0.0 %.9f %.9f\n"
+    rows = np.column_stack([t, poses[:, 0], poses[:, 1], np.sin(half), np.cos(half)]).tolist()
+    lines = "".join([fmt % tuple(r) for r in rows])
     return atomic_write(path, lambda f: f.write(lines.encode()))
 
 
@@ -81,13 +77,12 @@ class MapLayers:
     contours: dict[str, list[np.ndarray]] = field(default_factory=dict)  # kind -> polylines
 
 
-def _multiline(lines: Iterable[np.ndarray]) -> MultiLineString:
-    parts = [LineString(np.asarray(p, float)) for p in lines if len(p) >= 2]
-    return MultiLineString(parts)
-
-
 def _feature(geom: BaseGeometry, **props: Any) -> dict:
-    return {"type": "Feature", "geometry": mapping(geom), "properties": props}
+    return _feature_dict(mapping(geom), **props)
+
+
+def _feature_dict(geom: dict, **props: Any) -> dict:
+    return {"type": "Feature", "geometry": geom, "properties": props}
 
 
 def geojson_features(layers: Sequence[MapLayers]) -> list[dict]:
@@ -98,20 +93,23 @@ def geojson_features(layers: Sequence[MapLayers]) -> list[dict]:
         if lay.free_space is not None and not lay.free_space.is_empty:
             fs = shapely.set_precision(lay.free_space, 1e-6)
             feats.append(_feature(fs, layer="free_space", area_m2=float(fs.area), **common))
+        # points and lines as GeoJSON dicts straight from numpy (what shapely's mapping()
+        # gives, without building and iterating ~40k coordinate tuples)
         pts = np.asarray(lay.contacts, float).reshape(-1, 2)
         if pts.shape[0]:
-            feats.append(
-                _feature(MultiPoint(np.round(pts, 6)), layer="contacts", n=len(pts), **common)
-            )
+            geom = {"type": "MultiPoint", "coordinates": np.round(pts, 6).tolist()}
+            feats.append(_feature_dict(geom, layer="contacts", n=len(pts), **common))
         for kind, lines in lay.contours.items():
-            ml = _multiline(lines)
-            if not ml.is_empty:
-                feats.append(_feature(ml, layer="contours", kind=kind, **common))
+            parts = [
+                np.round(np.asarray(p, float)[:, :2], 6).tolist() for p in lines if len(p) >= 2
+            ]
+            if parts:
+                geom = {"type": "MultiLineString", "coordinates": parts}
+                feats.append(_feature_dict(geom, layer="contours", kind=kind, **common))
         traj = np.asarray(lay.trajectory, float).reshape(-1, 3)
         if traj.shape[0] >= 2:
-            feats.append(
-                _feature(LineString(np.round(traj[:, :2], 6)), layer="trajectory", **common)
-            )
+            geom = {"type": "LineString", "coordinates": np.round(traj[:, :2], 6).tolist()}
+            feats.append(_feature_dict(geom, layer="trajectory", **common))
     return feats
 
 
@@ -182,7 +180,7 @@ def write_occupancy_png(
     # raw first and dashed, so the optimised trajectory stays visible where they coincide
     order = sorted((trajectories or {}).items(), key=lambda kv: kv[0] != "raw")
     for name, traj in order:
-        traj = _check_poses(traj, name=f"trajectory {name}")
+        traj = _plot_decimated(_check_poses(traj, name=f"trajectory {name}"))
         (line,) = ax.plot(
             traj[:, 0],
             traj[:, 1],
@@ -203,7 +201,24 @@ def write_occupancy_png(
     ax.set_title(f"{title} ({grid.resolution:g} m cells)")
     ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.8)
     fig.tight_layout()
-    return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
+    # zlib level 1: ~3x faster than the default 6 for a slightly larger file (a picture)
+    return atomic_write(
+        path,
+        lambda f: fig.savefig(f, format="png", dpi=dpi, pil_kwargs={"compress_level": 1}),
+    )
+
+
+def _plot_decimated(traj: np.ndarray, max_points: int = 4000) -> np.ndarray:
+    """Every k-th pose (and the last) so a line has at most ~``max_points`` vertices.
+
+    Why: a 20 m run has ~15k samples per trajectory, ten times more than the PNG has pixels
+    across; drawing (and the legend's "best" placement) costs in proportion to vertices.
+    """
+    if traj.shape[0] <= max_points:
+        return traj
+    step = int(np.ceil(traj.shape[0] / max_points))
+    idx = np.r_[np.arange(0, traj.shape[0], step), traj.shape[0] - 1]
+    return traj[np.unique(idx)]
 
 
 # ----------------------------------------------------------------------------- Foxglove JSON
@@ -370,6 +385,30 @@ def _pose_msg(p: np.ndarray) -> dict:
 
 _IDENTITY = _pose_msg(np.zeros(3))
 
+_POSE_JSON = (
+    '{"position":{"x":%.6f,"y":%.6f,"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":%.9f,"w":%.9f}}'
+)
+
+
+def _pose_json(poses: np.ndarray) -> list[str]:
+    """Each pose as compact JSON text of `_pose_msg`'s fields, positions to 1 um and the
+    quaternion to 1e-9, by one %-format per pose: json.dumps of ~30k nested dicts (and the
+    shortest float repr) was most of map.mcap's time."""
+    if not np.all(np.isfinite(poses)):  # NaN / inf: let json spell them
+        return [json.dumps(_pose_msg(p), separators=(",", ":")) for p in poses]
+    xs, ys = poses[:, 0].tolist(), poses[:, 1].tolist()
+    halves = (0.5 * poses[:, 2]).tolist()
+    return [
+        _POSE_JSON % (x, y, math.sin(h), math.cos(h))
+        for x, y, h in zip(xs, ys, halves, strict=True)
+    ]
+
+
+def _stamp_json(t: float) -> str:
+    """`_stamp` as compact JSON text."""
+    ns = max(0, int(round(t * 1e9)))
+    return f'{{"sec":{ns // 1_000_000_000},"nsec":{ns % 1_000_000_000}}}'
+
 
 def _entity(stamp: dict, ident: str, **prims: list) -> dict:
     ent: dict[str, Any] = {
@@ -437,30 +476,26 @@ def write_map_mcap(
                 )
             return w.register_channel(topic=topic, message_encoding="json", schema_id=schemas[name])
 
-        def put(ch: int, msg: dict, log_time: int) -> None:
+        def put(ch: int, msg: dict | str, log_time: int) -> None:
+            data = msg if isinstance(msg, str) else json.dumps(msg, separators=(",", ":"))
             w.add_message(
-                channel_id=ch,
-                log_time=log_time,
-                publish_time=log_time,
-                data=json.dumps(msg, separators=(",", ":")).encode(),
+                channel_id=ch, log_time=log_time, publish_time=log_time, data=data.encode()
             )
 
+        head = f',"frame_id":{json.dumps(FRAME_ID)},'
         for name, traj in trajs.items():
             ch = channel(trajectory_topic(name), SCHEMA_POSES_IN_FRAME)
-            msg = {"timestamp": stamp0, "frame_id": FRAME_ID, "poses": [_pose_msg(p) for p in traj]}
-            put(ch, msg, log0)
+            poses = _pose_json(traj)
+            put(ch, f'{{"timestamp":{_stamp_json(t0)}{head}"poses":[{",".join(poses)}]}}', log0)
             if pose_rate_hz > 0 and t.size:
                 ch_pose = channel(pose_topic(name), SCHEMA_POSE_IN_FRAME)
                 next_t = -math.inf
-                for ti, p in zip(t, traj, strict=True):
+                for ti, pose in zip(t.tolist(), poses, strict=True):
                     if ti + 1e-9 < next_t:
                         continue
                     next_t = ti + 1.0 / pose_rate_hz
-                    put(
-                        ch_pose,
-                        {"timestamp": _stamp(ti), "frame_id": FRAME_ID, "pose": _pose_msg(p)},
-                        max(0, int(round(ti * 1e9))),
-                    )
+                    msg = f'{{"timestamp":{_stamp_json(ti)}{head}"pose":{pose}}}'
+                    put(ch_pose, msg, max(0, int(round(ti * 1e9))))
         put(channel(MAP_TOPICS["grid"], SCHEMA_GRID), grid_message(grid, stamp0), log0)
         pts = np.asarray(contacts, float).reshape(-1, 2)
         spheres = [
@@ -484,7 +519,7 @@ def write_map_mcap(
                     "thickness": 0.01,
                     "scale_invariant": False,
                     "points": [
-                        {"x": float(x), "y": float(y), "z": 0.0} for x, y in np.asarray(line, float)
+                        {"x": x, "y": y, "z": 0.0} for x, y in np.asarray(line, float).tolist()
                     ],
                     "color": {"r": r, "g": g, "b": b, "a": 1.0},
                     "colors": [],

@@ -189,3 +189,37 @@ def test_result_hook_writes_all_map_files(tmp_path, layers):
     # the stable pose's contour is placed by its optimised node pose (rotated a quarter turn)
     xy = shapely.get_coordinates(peaks[0])
     assert np.allclose(xy[:, 0], 1.0 - 0.2) and np.allclose(xy[[0, -1], 1], [-0.5, 1.5])
+
+
+def test_fast_writers_match_the_plain_formatting():
+    # TUM: the same characters as formatting every field of every row separately
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 100, 200))
+    poses = np.column_stack([rng.normal(0, 20, 200), rng.normal(0, 20, 200), rng.normal(0, 3, 200)])
+    poses[0] = [-0.0, 0.0, -0.0]
+    half = 0.5 * poses[:, 2]
+    z = np.zeros_like(half)
+    table = np.column_stack([t, poses[:, 0], poses[:, 1], z, z, z, np.sin(half), np.cos(half)])
+    plain = "".join(
+        f"{r[0]:.9f} {r[1]:.9f} {r[2]:.9f} {r[3]:.1f} {r[4]:.1f} {r[5]:.1f} {r[6]:.9f} {r[7]:.9f}\n"
+        for r in table
+    )
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        assert export.write_tum(Path(tmp) / "a.tum", t, poses).read_text() == plain
+    # map.mcap poses: valid JSON with _pose_msg's fields, to 1e-6 m and 1e-9 (quaternion)
+    texts = export._pose_json(poses)
+    for text, p in zip(texts, poses, strict=True):
+        got, want = json.loads(text), export._pose_msg(p)
+        assert got.keys() == want.keys()
+        for part in ("position", "orientation"):
+            assert got[part].keys() == want[part].keys()
+            tol = 5e-7 if part == "position" else 5e-10
+            for k, v in want[part].items():
+                assert got[part][k] == pytest.approx(v, abs=tol)
+    # non-finite poses still give the plain json spelling (NaN), not "nan"
+    bad = poses[:2].copy()
+    bad[1, 0] = np.nan
+    assert "NaN" in export._pose_json(bad)[1]
