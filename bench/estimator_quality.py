@@ -83,9 +83,10 @@ def run_estimator(log: str, cfg, full: bool):
     run_ = read_run(log)
     motion = estimate_motion(run_, cfg.motion_model)
     stable = detect_stable_poses(run_, motion, cfg.stable_pose, cfg.contour)
-    matches = pipeline.match_candidates(stable, motion, cfg)
     nodes = pipeline.choose_nodes(run_.t.size, stable)
-    graph = pipeline.build_graph(motion, nodes, stable, matches, cfg)
+    odometry = pipeline.NodeOdometry(motion, nodes)
+    matches = pipeline.match_candidates(stable, motion, odometry, cfg)
+    graph = pipeline.build_graph(motion, odometry, stable, matches, cfg)
     opt = graph.optimise(method=cfg.graph.method)
     node_opt = np.array([opt[k] for k in range(nodes.size)])
     return run_, motion, stable, matches, nodes, graph, node_opt, {}

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares, minimize
 
 from proprioslam.contour import Contours
@@ -80,12 +81,26 @@ class MatchConfig:
     # under the sum of both covariances; 11.34 is the 99% bound. Contours in a bend can slide
     # along it and fit at a wrong pose with a small residual and a too-small covariance.
     max_innovation_chi2: float = 11.34
-    # Covariance.
-    sigma_floor_m: float = 0.005  # the contours are not better than this
+    # Covariance. Defaults calibrated on three simulated 20 m runs (tube seeds 1-3) against
+    # ground truth (bench/estimator_quality.py): accepted-match NEES mean 1.4, 1.6 % above
+    # 11.34 (was mean 9.7, 10.7 %), 3 accepted matches outside their 99 % ellipsoid (was 19).
+    sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
-    normal_smoothing_m: float = 0.45  # covariance: normals over chords of +-this (0: exact)
+    # Normals over chords of +-this for the covariance (0: exact). The control-point term
+    # below now models what smoothing stood for (contour wiggles); with it, exact normals
+    # gave better trajectories on all three runs (node RMSE 0.106/0.020/0.059 m vs
+    # 0.121/0.036/0.095 m with 0.45 and no model terms).
+    normal_smoothing_m: float = 0.0
     degenerate_sigma: float = 0.1  # directions the contours fix worse than this keep the guess
+    degenerate_normal_smoothing_m: float = 0.45  # that test: normals over chords of +-this
     weak_prior_sigma: tuple[float, float, float] = (10.0, 10.0, math.pi)
+    # Model error: each contour control point (apex, inflection) misplaced by this much
+    # (isotropic, independent), carried through the splines into the fit (0: off); see
+    # _model_covariance.
+    control_point_sigma_m: float = 0.004
+    # Model error: the centre of the rotation the contours leave free (a slide along a bend)
+    # is known to this much (m); see _with_rotation_centre_error (0: off).
+    rotation_centre_sigma_m: float = 0.5
 
 
 @dataclass
@@ -365,6 +380,7 @@ class _Problem:
         val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
         self._key, self._val = key, val
         self._aux = (foot_arc, moving, sign, rot, e)
+        self._s_samp = s_samp
         return val
 
     def smoothed_jacobian(self, xi: np.ndarray, h: float) -> np.ndarray:
@@ -492,12 +508,154 @@ def _fit(
     return xi, rms
 
 
-def _information(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
-    """Gauss-Newton information of the contours at the minimum, independent of k."""
+def _information_weights(r: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Per-residual information weights ``w / (l_c sigma^2)``, independent of k."""
     w = w / cfg.correlation_length_m
     dof = max(float(np.sum(w)) - 3.0, 1.0)
     sigma2 = max(float(np.sum(w * r * r)) / dof, cfg.sigma_floor_m**2)
-    return (jac * w[:, None]).T @ jac / sigma2
+    return w / sigma2
+
+
+def _information(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Gauss-Newton information of the contours at the minimum, independent of k."""
+    return (jac * _information_weights(r, w, cfg)[:, None]).T @ jac
+
+
+def _total_covariance(
+    problem: _Problem, xi: np.ndarray, a: Contours, b: Contours, cfg: MatchConfig, smoothing: float
+) -> np.ndarray:
+    """The match covariance at ``xi``: residual noise, control-point error, centre error;
+    normals over chords of +-``smoothing`` (0: exact)."""
+    r, jac, w = _jacobian_at(problem, xi, smoothing)
+    cov = _covariance(_information(r, jac, w, cfg), cfg)
+    cov = cov + _model_covariance(problem, xi, cov, _information_weights(r, w, cfg), jac, a, b, cfg)
+    return _with_rotation_centre_error(cov, cfg.rotation_centre_sigma_m)
+
+
+def _with_rotation_centre_error(cov: np.ndarray, sigma_m: float) -> np.ndarray:
+    """Add the translation error of rotating about an uncertain centre.
+
+    In a bend the contours fix the relative pose well except for a slide along the arc, a
+    rotation about the bend's centre; the information matrix puts that centre where the
+    estimated contours' curvature says, which on three simulated 20 m runs was ~1 m off
+    along the tube (bench/estimator_quality.py), so the fit's slide came with a sideways
+    error its covariance called impossible (NEES up to 1000). A rotation error
+    ``dtheta`` about a centre misplaced by ``d`` is a translation error ``dtheta * d``:
+    with ``d`` isotropic, sd ``sigma_m``, that adds ``sigma_m^2 var(theta)`` to x and y.
+    Where the contours fix the heading well (straight tube) the term is small.
+    """
+    if not sigma_m > 0.0:
+        return cov
+    out = np.array(cov, dtype=float)
+    extra = sigma_m**2 * out[2, 2]
+    out[0, 0] += extra
+    out[1, 1] += extra
+    return out
+
+
+def control_point_basis(
+    points: np.ndarray, polyline: np.ndarray, n_grid: int = 256
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """How a contour moves with its control points: ``contour(s) = basis(s) @ points``.
+
+    A cubic spline is linear in its values for fixed knots, so the spline through the
+    identity matrix gives every control point's weight along the curve (the same
+    chord-length knots and end conditions as ``contour.fit_contour``). Returns the arc
+    lengths of a grid along ``polyline`` and the weights there, (G,) and (G, m); None when
+    the control points do not reproduce the polyline's ends (e.g. synthetic contours).
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    poly = np.asarray(polyline, dtype=float).reshape(-1, 2)
+    m = len(points)
+    if m < 2 or len(poly) < 2:
+        return None
+    steps = np.hypot(*np.diff(points, axis=0).T)
+    if np.any(steps < 1e-9):
+        return None
+    u = np.r_[0.0, np.cumsum(steps)]
+    uu = np.linspace(0.0, u[-1], n_grid)
+    if m == 2:
+        basis = np.c_[1.0 - uu / u[-1], uu / u[-1]]
+    else:
+        bc = "natural" if m < 4 else "not-a-knot"
+        basis = CubicSpline(u, np.eye(m), bc_type=bc)(uu)
+    curve = basis @ points
+    if max(np.hypot(*(curve[0] - poly[0])), np.hypot(*(curve[-1] - poly[-1]))) > 1e-3:
+        return None
+    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(curve, axis=0).T))]
+    total = float(np.sum(np.hypot(*np.diff(poly, axis=0).T)))
+    return arc * (total / arc[-1]), basis
+
+
+def _control_points(c: Contours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The control points of ``Contours.curves()``, in the same order."""
+    return c.peak_points, c.trough_points, c.centre_points
+
+
+def _model_covariance(
+    problem: _Problem,
+    xi: np.ndarray,
+    cov: np.ndarray,
+    weights: np.ndarray,
+    jac: np.ndarray,
+    a: Contours,
+    b: Contours,
+    cfg: MatchConfig,
+) -> np.ndarray:
+    """Covariance of the fit caused by errors of the contours' control points.
+
+    The residual term of the covariance treats the misfit as noise that averages out over
+    the overlap. But a contour is a spline through ~4 apexes: an apex misplaced by a few
+    millimetres bends the whole curve smoothly, and in a bend of nearly constant curvature
+    the best fit then slides along the arc (there the contours hardly fix that direction).
+    Each control point (peaks, troughs, inflections, of both poses) gets an independent
+    isotropic error ``control_point_sigma_m``; its effect on every residual is carried
+    through the spline weights and the fit's linear response ``cov J^T W``. The result is
+    largest along the arc and scales with how little the curvature changes over the overlap.
+    """
+    eps = cfg.control_point_sigma_m
+    if not eps > 0.0:
+        return np.zeros((3, 3))
+    problem.evaluate(xi)
+    foot_arc, _, _, rot, e = problem._aux
+    s_samp = problem._s_samp
+    n, k = problem.n, problem.k
+    bases, cols, ncols = {}, {}, 0
+    for pose, contours in ((0, a), (1, b)):
+        for c, (pts, curve) in enumerate(
+            zip(_control_points(contours), contours.curves(), strict=True)
+        ):
+            basis = control_point_basis(pts, curve)
+            if basis is not None:
+                bases[pose, c] = basis
+                cols[pose, c] = ncols
+                ncols += 2 * basis[1].shape[1]
+    if ncols == 0:
+        return np.zeros((3, 3))
+    g = np.zeros((2 * n, k, ncols))
+    eye = np.eye(2)
+    for row in range(2 * n):
+        c = row % n
+        other = problem.swap[row]
+        # dr = e . (d sample - d foot): the sample moves with its own curve, the foot with
+        # the other one; each displacement is rotated into a's frame if it belongs to b.
+        for pose_is_b, arc, sign in (
+            (bool(problem.on_b[row]), s_samp[row], 1.0),
+            (bool(problem.on_b[other]), foot_arc[row], -1.0),
+        ):
+            key = (int(pose_is_b), c)
+            if key not in bases:
+                continue
+            grid, basis = bases[key]
+            w_cp = np.stack([np.interp(arc, grid, basis[:, j]) for j in range(basis.shape[1])], 1)
+            er = e[row] @ (rot if pose_is_b else eye)  # (k, 2): e in the curve's own frame
+            c0 = cols[key]
+            g[row, :, c0 : c0 + 2 * w_cp.shape[1] : 2] += sign * er[:, :1] * w_cp
+            g[row, :, c0 + 1 : c0 + 2 * w_cp.shape[1] : 2] += sign * er[:, 1:] * w_cp
+    response = cov @ (jac * weights[:, None]).T  # d xi / d r, (3, 2nk)
+    sens = response @ g.reshape(2 * n * k, ncols)
+    model = eps**2 * sens @ sens.T
+    return 0.5 * (model + model.T)
 
 
 def _covariance(info: np.ndarray, cfg: MatchConfig) -> np.ndarray:
@@ -507,24 +665,25 @@ def _covariance(info: np.ndarray, cfg: MatchConfig) -> np.ndarray:
     return 0.5 * (cov + cov.T)
 
 
-def _remap_degenerate(
-    xi: np.ndarray, guess: np.ndarray, info: np.ndarray, cfg: MatchConfig
-) -> tuple[np.ndarray, int]:
+def _degenerate_directions(info: np.ndarray, cfg: MatchConfig) -> np.ndarray:
+    """Orthonormal eigen-directions (3, d) the contours fix worse than degenerate_sigma."""
+    lam, vec = np.linalg.eigh(info)
+    return vec[:, lam < 1.0 / cfg.degenerate_sigma**2]
+
+
+def _remap_degenerate(xi: np.ndarray, guess: np.ndarray, bad: np.ndarray) -> tuple[np.ndarray, int]:
     """Keep the guess along directions the contours cannot see (solution remapping).
 
     Along a straight tube the fit would wander on millimetre wiggles of the contours; its
     covariance is huge there anyway, but the reported pose should not move where nothing was
     measured. The correction is projected on the well-determined eigen-directions.
     """
-    lam, vec = np.linalg.eigh(info)
-    bad = lam < 1.0 / cfg.degenerate_sigma**2
-    if not np.any(bad):
+    if bad.shape[1] == 0:
         return xi, 0
     delta = xi - guess
     delta[2] = float(wrap_angle(delta[2]))
-    vb = vec[:, bad]
-    delta = delta - vb @ (vb.T @ delta)
-    return guess + delta, int(np.count_nonzero(bad))
+    delta = delta - bad @ (bad.T @ delta)
+    return guess + delta, int(bad.shape[1])
 
 
 def match_contours(
@@ -549,13 +708,18 @@ def match_contours(
             problem, xi = other, xi2
     xi = np.array([xi[0], xi[1], float(wrap_angle(xi[2]))])
     if np.all(np.isfinite(xi)):
-        info = _information(*_jacobian_at(problem, xi, cfg), cfg)
-        xi, n_degenerate = _remap_degenerate(xi, guess, info, cfg)
-        if n_degenerate:
-            if _front_is_b(a, b, xi) != problem.b_front:  # the remap may swap the roles back
-                problem = _Problem(a.curves(), b.curves(), cfg.k, not problem.b_front)
-            info = _information(*_jacobian_at(problem, xi, cfg), cfg)
-        cov = _covariance(info, cfg)
+        # Directions the contours fix worse than degenerate_sigma, model error included,
+        # keep the guess (judged with smoothed normals, blind to millimetre wiggles); the
+        # covariance is then taken where the pose ends up.
+        smooth = _total_covariance(problem, xi, a, b, cfg, cfg.degenerate_normal_smoothing_m)
+        bad = _degenerate_directions(np.linalg.inv(smooth), cfg)
+        xi, n_degenerate = _remap_degenerate(xi, guess, bad)
+        if n_degenerate and _front_is_b(a, b, xi) != problem.b_front:
+            problem = _Problem(a.curves(), b.curves(), cfg.k, not problem.b_front)
+        # A remapped direction carries no measurement: exact normals would read one into
+        # the contours' wiggles, so the covariance then keeps the smoothed normals.
+        smoothing = cfg.degenerate_normal_smoothing_m if n_degenerate else cfg.normal_smoothing_m
+        cov = _total_covariance(problem, xi, a, b, cfg, smoothing)
     else:
         n_degenerate, cov = 0, np.diag(np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
     r, _, _, overlap = (
@@ -595,11 +759,11 @@ def contour_bend(curve: np.ndarray) -> float:
     return float(abs(h[-1] - h[0]))
 
 
-def _jacobian_at(problem: _Problem, xi: np.ndarray, cfg: MatchConfig):
+def _jacobian_at(problem: _Problem, xi: np.ndarray, smoothing: float):
     """Residuals, the Jacobian used for the covariance, and weights at ``xi``."""
     r, jac, w, _ = problem.evaluate(xi)
-    if cfg.normal_smoothing_m > 0.0:
-        jac = problem.smoothed_jacobian(xi, cfg.normal_smoothing_m)
+    if smoothing > 0.0:
+        jac = problem.smoothed_jacobian(xi, smoothing)
     return r, jac, w
 
 
