@@ -373,14 +373,15 @@ def draw_polygons(ax: Any, geom: Any, **style: Any) -> bool:
 
 def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
     """Draw every run's trajectories (top row) and free-space maps (bottom row) into a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # a Figure on its own Agg canvas: no pyplot state, no global backend switch
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     out = Path(out)
     n = len(runs)
-    fig, axes = plt.subplots(2, n, figsize=(4.5 * n, 8.0), squeeze=False)
+    fig = Figure(figsize=(4.5 * n, 8.0))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, n, squeeze=False)
     for col, run in enumerate(runs):
         ax_t, ax_m = axes[0, col], axes[1, col]
         gt = run.ground_truth
@@ -430,7 +431,6 @@ def plot_comparison(runs: Sequence[RunOutputs], out: str | Path) -> Path:
             ax_m.text(0.5, 0.5, "no free-space map", ha="center", transform=ax_m.transAxes)
     fig.tight_layout()
     save_figure(fig, out)
-    plt.close(fig)
     return out
 
 
