@@ -179,6 +179,7 @@ def _moved_mask(world_corners: np.ndarray, eps: float) -> np.ndarray:
 
 INTERIOR_CELL_M = 0.01  # cell of the interior raster in `union_footprints` (speed only:
 #   the union is exact for any cell; measured on a 20 m run, 1-2 cm is the fastest)
+_MAX_CELLS = 4e6  # raster size cap (memory): a wider map gets coarser cells
 
 
 def _rectangles(corners: np.ndarray):
@@ -294,8 +295,10 @@ def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> Base
     corners = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
     if corners.shape[0] == 0:
         return shapely.Polygon()
-    if cell <= 0 or corners.shape[0] < 64:
+    if cell <= 0 or corners.shape[0] < 64 or not np.all(np.isfinite(corners)):
         return shapely.union_all(shapely.polygons(corners))
+    span = corners.max(axis=(0, 1)) - corners.min(axis=(0, 1))
+    cell = max(cell, float(np.sqrt(span[0] * span[1] / _MAX_CELLS)))  # a spread-out map
     covered, lo, redundant = _interior_cells(corners, cell)
     padded = np.zeros((covered.shape[0], covered.shape[1] + 2), dtype=np.int8)
     padded[:, 1:-1] = covered

@@ -174,3 +174,11 @@ def test_fast_union_of_a_known_square_and_of_non_rectangles():
     mixed = np.concatenate([np.repeat(kite, 80, axis=0), small[:10]])
     plain = shapely.union_all(shapely.polygons(mixed))
     assert union_footprints(mixed, cell=0.005).symmetric_difference(plain).area < 1e-12
+
+
+def test_fast_union_of_a_map_spread_over_kilometres_stays_small_and_exact():
+    # a diverged trajectory: two clusters 5 km apart must not make a 5 km raster of 1 cm cells
+    corners = _random_footprints(4, 400)
+    far = np.concatenate([corners, corners + [5000.0, 3000.0]])
+    plain = shapely.union_all(shapely.polygons(far))
+    assert union_footprints(far).symmetric_difference(plain).area < 1e-8
