@@ -305,8 +305,19 @@ def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> Base
     step = np.diff(padded, axis=1)
     rows, start = np.nonzero(step == 1)  # row-major order: starts and ends pair up
     _, stop = np.nonzero(step == -1)
+    # stack strips with the same columns in consecutive rows into one rectangle
+    order = np.lexsort((rows, stop, start))
+    rows, start, stop = rows[order], start[order], stop[order]
+    new = np.r_[
+        True, (start[1:] != start[:-1]) | (stop[1:] != stop[:-1]) | (rows[1:] != rows[:-1] + 1)
+    ]
+    first = np.flatnonzero(new)
+    last = np.r_[first[1:], rows.size] - 1
     strips = shapely.box(
-        lo[0] + start * cell, lo[1] + rows * cell, lo[0] + stop * cell, lo[1] + (rows + 1) * cell
+        lo[0] + start[first] * cell,
+        lo[1] + rows[first] * cell,
+        lo[0] + stop[first] * cell,
+        lo[1] + (rows[last] + 1) * cell,
     )
     rest = shapely.polygons(corners[~redundant])
     return shapely.union_all(np.concatenate([strips, rest]))
