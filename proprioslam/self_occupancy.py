@@ -308,11 +308,10 @@ def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> Base
     # stack strips with the same columns in consecutive rows into one rectangle
     order = np.lexsort((rows, stop, start))
     rows, start, stop = rows[order], start[order], stop[order]
-    new = np.r_[
-        True, (start[1:] != start[:-1]) | (stop[1:] != stop[:-1]) | (rows[1:] != rows[:-1] + 1)
-    ]
+    new = np.ones(rows.size, dtype=bool)
+    new[1:] = (start[1:] != start[:-1]) | (stop[1:] != stop[:-1]) | (rows[1:] != rows[:-1] + 1)
     first = np.flatnonzero(new)
-    last = np.r_[first[1:], rows.size] - 1
+    last = np.append(first[1:], rows.size)[: first.size] - 1
     strips = shapely.box(
         lo[0] + start[first] * cell,
         lo[1] + rows[first] * cell,
