@@ -16,6 +16,11 @@ earlier one's frame, from the odometry guess, measures the odometry's error.
   weights making it independent of k (the samples of one section count as ``length / l_c``
   independent measurements), plus a weak prior so that a direction the contours cannot see
   (along a straight tube) gets a huge variance instead of none: the odometry wins there.
+  Two model-error terms cover what the residuals cannot show: the contours' control points
+  (apexes, inflections) misplaced by a few millimetres, carried through the splines into
+  the fit (mostly a slide along a bend), and the rotation centre of that slide known only
+  to ~0.5 m (a sideways error that comes with it). Calibrated against ground truth on three
+  simulated 20 m runs (bench/estimator_quality.py): see ``MatchConfig``.
 """
 
 from __future__ import annotations
