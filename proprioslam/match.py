@@ -87,8 +87,10 @@ class MatchConfig:
     # along it and fit at a wrong pose with a small residual and a too-small covariance.
     max_innovation_chi2: float = 11.34
     # Covariance. Defaults calibrated on three simulated 20 m runs (tube seeds 1-3) against
-    # ground truth (bench/estimator_quality.py): accepted-match NEES mean 1.4, 1.6 % above
-    # 11.34 (was mean 9.7, 10.7 %), 3 accepted matches outside their 99 % ellipsoid (was 19).
+    # ground truth (bench/estimator_quality.py): accepted-match NEES mean 1.2, 1.1 % above
+    # 11.34 (was mean 9.7, 10.7 %), 2 accepted matches outside their 99 % ellipsoid (was 19).
+    # The trajectory is sensitive to them: control_point_sigma_m 0.003 gave node RMSE
+    # 0.105/0.065/0.080 m, 0.004 0.113/0.019/0.035, 0.005 0.120/0.021/0.018.
     sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
     # Normals over chords of +-this for the covariance (0: exact). The control-point term
@@ -98,6 +100,7 @@ class MatchConfig:
     normal_smoothing_m: float = 0.0
     degenerate_sigma: float = 0.1  # directions the contours fix worse than this keep the guess
     degenerate_normal_smoothing_m: float = 0.45  # that test: normals over chords of +-this
+    refit_degenerate: bool = True  # then fit the other directions again (else: project)
     weak_prior_sigma: tuple[float, float, float] = (10.0, 10.0, math.pi)
     # Model error: each contour control point (apex, inflection) misplaced by this much
     # (isotropic, independent), carried through the splines into the fit (0: off); see
@@ -691,6 +694,33 @@ def _remap_degenerate(xi: np.ndarray, guess: np.ndarray, bad: np.ndarray) -> tup
     return guess + delta, int(bad.shape[1])
 
 
+def _refit_in_subspace(
+    problem: _Problem, guess: np.ndarray, xi: np.ndarray, bad: np.ndarray, cfg: MatchConfig
+) -> np.ndarray:
+    """Fit again with the degenerate directions held at the guess.
+
+    Projecting the free fit drops its slide but keeps the turn that came with it: in a
+    gentle bend a fit that wandered 0.4 m along the tube turned ~40 mrad with it, and the
+    projection left 12 mrad of that (three 20 m runs). Minimising over the well-determined
+    directions only, from the projected pose, gives the heading that fits the contours
+    where the guess puts them along the tube.
+    """
+    q, _ = np.linalg.qr(np.c_[bad, np.eye(3)])
+    good = q[:, bad.shape[1] : 3]  # orthonormal complement of the degenerate directions
+    z0 = good.T @ (xi - guess)
+    res = least_squares(
+        lambda z: problem.evaluate(guess + good @ z)[0],
+        z0,
+        jac=lambda z: problem.evaluate(guess + good @ z)[1] @ good,
+        method="lm",
+        max_nfev=cfg.lsq_max_nfev,
+        xtol=1e-10,
+        ftol=1e-10,
+    )
+    out = guess + good @ res.x
+    return np.array([out[0], out[1], float(wrap_angle(out[2]))])
+
+
 def match_contours(
     a: Contours, b: Contours, guess: np.ndarray, cfg: MatchConfig | None = None
 ) -> tuple[np.ndarray, np.ndarray, float, bool, str, dict]:
@@ -721,6 +751,8 @@ def match_contours(
         xi, n_degenerate = _remap_degenerate(xi, guess, bad)
         if n_degenerate and _front_is_b(a, b, xi) != problem.b_front:
             problem = _Problem(a.curves(), b.curves(), cfg.k, not problem.b_front)
+        if n_degenerate and cfg.refit_degenerate:
+            xi = _refit_in_subspace(problem, guess, xi, bad, cfg)
         # A remapped direction carries no measurement: exact normals would read one into
         # the contours' wiggles, so the covariance then keeps the smoothed normals.
         smoothing = cfg.degenerate_normal_smoothing_m if n_degenerate else cfg.normal_smoothing_m

@@ -11,13 +11,18 @@ from synthetic_postures import make_tube, snake_in_tube
 from proprioslam.contour import extract_contours, find_sinusoid_features
 from proprioslam.match import (
     MatchConfig,
+    _degenerate_directions,
+    _fit_lsq,
     _information_weights,
     _jacobian_at,
     _model_covariance,
     _Problem,
+    _refit_in_subspace,
+    _remap_degenerate,
     _total_covariance,
     _with_rotation_centre_error,
     control_point_basis,
+    match_contours,
 )
 from proprioslam.robot import RobotModel, relative
 
@@ -125,3 +130,32 @@ def test_total_covariance_covers_a_slide_along_an_arc_with_model_error():
     )
     assert np.all(np.linalg.eigvalsh(with_model - without) > -1e-15)  # only adds
     assert np.trace(with_model[:2, :2]) > np.trace(without[:2, :2])
+
+
+def test_refit_holds_the_degenerate_direction_and_fits_the_rest_better():
+    """In a gentle bend (R 15 m) the along-tube direction is degenerate: the refit keeps the
+    guess there exactly and fits the remaining directions at least as well as projecting the
+    free fit does."""
+    tube = make_tube(16.0, lambda s: np.full_like(s, 1.0 / 15.0))
+    pa, pb = snake_in_tube(tube, ROBOT, 9.0), snake_in_tube(tube, ROBOT, 9.47)
+    a, b = extract_contours(pa.q, ROBOT), extract_contours(pb.q, ROBOT)
+    truth = relative(pa.pose, pb.pose)
+    heading = tube.heading[int(np.argmin(np.hypot(*(tube.xy - pa.pose[:2]).T)))] - pa.pose[2]
+    along = np.array([math.cos(heading), math.sin(heading)])  # tube tangent, a's frame
+    guess = truth + np.r_[0.2 * along, math.radians(2.0)]
+    cfg = MatchConfig()
+    problem = _Problem(a.curves(), b.curves(), cfg.k, True)
+    free = _fit_lsq(problem, guess, cfg)
+    smooth = _total_covariance(problem, free, a, b, cfg, cfg.degenerate_normal_smoothing_m)
+    bad = _degenerate_directions(np.linalg.inv(smooth), cfg)
+    assert bad.shape[1] == 1 and abs(bad[:2, 0] @ along) > 0.99
+    projected, _ = _remap_degenerate(free, guess, bad)
+    refit = _refit_in_subspace(problem, guess, projected, bad, cfg)
+    assert abs(bad[:, 0] @ (refit - guess)) < 1e-9
+    rms = [np.sqrt(np.mean(problem.evaluate(x)[0] ** 2)) for x in (projected, refit)]
+    assert rms[1] <= rms[0] + 1e-12
+    # and the matcher uses it: the default result is the refit one
+    rel, *_ = match_contours(a, b, guess, cfg)
+    np.testing.assert_allclose(rel, refit, atol=1e-6)
+    rel_p, *_ = match_contours(a, b, guess, MatchConfig(refit_degenerate=False))
+    np.testing.assert_allclose(rel_p, projected, atol=1e-6)
