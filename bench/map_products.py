@@ -1,6 +1,7 @@
 """Map-product figures (issue 8) for recorded runs: free-space IoU, contacts, coverage.
 
 Usage: .venv/bin/python bench/map_products.py LOG.mcap [LOG.mcap ...] [--json OUT.json]
+(latest: bench/results/map_products.json, the three 20 m logs of /work/runs/logs)
 
 Runs the whole reconstruction (``proprioslam.pipeline.run``) on each log and prints raw vs
 optimised map figures against the log's ground truth, plus the time of the map stages. The
@@ -84,8 +85,14 @@ def main(argv: list[str] | None = None) -> int:
         )
         sys.stdout.flush()
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+        from proprioslam.atomic import atomic_write_text
+
+        doc = {
+            "command": " ".join(["bench/map_products.py"] + (argv or sys.argv[1:])),
+            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "runs": rows,
+        }
+        atomic_write_text(args.json, json.dumps(doc, indent=2) + "\n")
     return 0
 
 
