@@ -229,7 +229,7 @@ def _row_intervals(ctr, u, v, half_u, half_v, y):
     return xmin, xmax
 
 
-def _interior_cells(corners: np.ndarray, cell: float):
+def _interior_cells(corners: np.ndarray, cell: float, chunk: int = 4096):
     """Cells lying wholly inside at least one footprint, and the footprints lying wholly in
     such cells.
 
@@ -251,35 +251,45 @@ def _interior_cells(corners: np.ndarray, cell: float):
     nx, ny = (np.floor((corners.max(axis=(0, 1)) - lo) / cell).astype(np.int64) + 3).tolist()
     row0 = np.floor((corners[:, :, 1].min(axis=1) - lo[1]) / cell).astype(np.int64) - 1
     n_rows = int(np.ceil(np.ptp(corners[:, :, 1], axis=1).max() / cell)) + 3
-    rows = row0[:, None] + np.arange(n_rows)[None, :]  # (F, R)
-    y = lo[1] + (rows + 0.5) * cell
-    valid = rows < ny
+    top = np.floor((corners[:, :, 1].max(axis=1) - lo[1]) / cell)
+    inner_u = np.where(rect, a - su - margin, -1.0)
+    inner_v = np.where(rect, b - sv - margin, -1.0)
 
-    def columns(half_u, half_v, grow):
-        xmin, xmax = _row_intervals(ctr, u, v, half_u, half_v, y)
+    def columns(sl: slice, half_u, half_v, grow):
+        """Rows (f, R) of footprints ``sl`` and the column range of cell centres in them."""
+        rows = row0[sl, None] + np.arange(n_rows)[None, :]
+        y = lo[1] + (rows + 0.5) * cell
+        xmin, xmax = _row_intervals(ctr[sl], u[sl], v[sl], half_u[sl], half_v[sl], y)
         c0 = np.ceil((xmin - grow - lo[0]) / cell - 0.5)
         c1 = np.floor((xmax + grow - lo[0]) / cell - 0.5)
-        ok = valid & (c0 <= c1)
+        ok = (rows < ny) & (c0 <= c1)
         c0 = np.clip(np.where(ok, c0, 0), 0, nx - 1).astype(np.int64)
         c1 = np.clip(np.where(ok, c1, -1), -1, nx - 1).astype(np.int64)
-        return c0, c1, ok & (c0 <= c1)
+        return rows, c0, c1, ok & (c0 <= c1)
 
-    inner = np.where(rect, a - su - margin, -1.0), np.where(rect, b - sv - margin, -1.0)
-    c0, c1, ok = columns(*inner, -margin)
-    r_ok = rows[ok]
-    starts = r_ok * (nx + 1) + c0[ok]
-    stops = r_ok * (nx + 1) + c1[ok] + 1
+    # chunks of footprints bound the memory of the (footprints x rows) temporaries
+    chunks = [slice(i, i + chunk) for i in range(0, corners.shape[0], chunk)]
     size = ny * (nx + 1)
-    delta = np.bincount(starts, minlength=size) - np.bincount(stops, minlength=size)
+    delta = np.zeros(size, dtype=np.int64)
+    for sl in chunks:
+        rows, c0, c1, ok = columns(sl, inner_u, inner_v, -margin)
+        r_ok = rows[ok]
+        delta += np.bincount(r_ok * (nx + 1) + c0[ok], minlength=size)
+        delta -= np.bincount(r_ok * (nx + 1) + c1[ok] + 1, minlength=size)
     covered = np.cumsum(delta.reshape(ny, nx + 1), axis=1)[:, :nx] > 0
-    prefix = np.zeros((ny, nx + 1), dtype=np.int64)
+    del delta
+    prefix = np.zeros((ny, nx + 1), dtype=np.int32)
     np.cumsum(covered, axis=1, out=prefix[:, 1:])
-    t0, t1, t_ok = columns(a + su + margin, b + sv + margin, margin)
-    rr = np.where(t_ok, rows, 0)
-    n_cov = prefix[rr, t1 + 1] - prefix[rr, t0]
-    redundant = np.where(t_ok, n_cov == t1 - t0 + 1, True).all(axis=1)
-    # a footprint that reaches past the window of rows cannot be proven inside
-    redundant &= rect & (rows[:, -1] >= np.floor((corners[:, :, 1].max(axis=1) - lo[1]) / cell))
+    redundant = np.zeros(corners.shape[0], dtype=bool)
+    outer_u, outer_v = a + su + margin, b + sv + margin
+    for sl in chunks:
+        rows, t0, t1, t_ok = columns(sl, outer_u, outer_v, margin)
+        rr = np.where(t_ok, rows, 0)
+        n_cov = prefix[rr, t1 + 1] - prefix[rr, t0]
+        redundant[sl] = np.where(t_ok, n_cov == t1 - t0 + 1, True).all(axis=1)
+        # a footprint that reaches past the window of rows cannot be proven inside
+        redundant[sl] &= rows[:, -1] >= top[sl]
+    redundant &= rect
     return covered, lo, redundant
 
 
