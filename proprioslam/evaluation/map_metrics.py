@@ -113,16 +113,20 @@ class _BinnedPoints:
 
     def __init__(self, pts: np.ndarray, cell: float = 0.1) -> None:
         self.pts = pts
-        xs, ys = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+        xs, ys = pts[:, 0], pts[:, 1]
         lo = np.array([xs.min(), ys.min()])
         span = np.array([xs.max(), ys.max()]) - lo
         self.cell = max(cell, float(np.sqrt(span[0] * span[1] / 4e6)))  # at most ~4M bins
         self.nx, self.ny = (np.floor(span / self.cell).astype(np.int64) + 1).tolist()
-        ix = ((xs - lo[0]) * (1.0 / self.cell)).astype(np.int64)  # >= 0: floor
-        iy = ((ys - lo[1]) * (1.0 / self.cell)).astype(np.int64)
-        np.minimum(ix, self.nx - 1, out=ix)
+        # int32 bin numbers (< ~4M bins), computed in place: memory of ~1M points stays small
+        flat = ((xs - lo[0]) * (1.0 / self.cell)).astype(np.int32)  # >= 0: floor
+        np.minimum(flat, self.nx - 1, out=flat)
+        flat *= self.ny
+        iy = ((ys - lo[1]) * (1.0 / self.cell)).astype(np.int32)
         np.minimum(iy, self.ny - 1, out=iy)
-        self.flat = ix * self.ny + iy
+        flat += iy
+        del iy
+        self.flat = flat
         self.bins = np.flatnonzero(np.bincount(self.flat, minlength=self.nx * self.ny))
         ij = np.column_stack([self.bins // self.ny, self.bins % self.ny])
         self.centres = lo + (ij + 0.5) * self.cell
