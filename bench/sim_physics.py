@@ -4,6 +4,7 @@
     .venv/bin/python bench/sim_physics.py friction      # wall-friction table: progress, slip
     .venv/bin/python bench/sim_physics.py frictionless  # wall + floor friction 0: no progress
     .venv/bin/python bench/sim_physics.py completion --seeds 0 1 2   # 20 m tubes completed
+    .venv/bin/python bench/sim_physics.py blocky --seeds 0 1 2  # piecewise-straight walls
 
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
 the command line, the configs and the machine, so every number says where it came from. Run
@@ -119,6 +120,77 @@ def frictionless(args) -> dict:
     return {"cycles_per_run": args.cycles, "rows": rows}
 
 
+def straight_rough_tube(seed: int, style: str, wall_friction: float, floor_friction: float):
+    """A straight tube of rough walls (``style`` blocky or smooth bumps, default roughness);
+    the snake's tail 1 m past the roughness ramp, so the whole snake lies between rough walls
+    (returns the tube and the tail's arc length)."""
+    cfg = TubeConfig(
+        seed=seed,
+        length=20.0,
+        entrance_canal_length=1.0,
+        turn_max_deg=0.0,
+        wall_style=style,
+        wall_friction=wall_friction,
+        floor_friction=floor_friction,
+    )
+    return generate_tube(cfg), cfg.entrance_canal_length + 2.0
+
+
+def blocky(args) -> dict:
+    """Blocky (piecewise-straight) walls: frictionless drift per cycle in a straight section
+    (and the same for smooth bumpy walls, for comparison), progress and anchor slip at the
+    default friction there, and whole runs through short curved blocky tubes."""
+    sim = SimConfig(max_time=args.cycles * CYCLE)
+    rows: dict = {}
+    cases = (
+        ("blocky_frictionless", "blocky", 0.0, 0.0),
+        ("smooth_frictionless", "smooth", 0.0, 0.0),
+        ("blocky_friction_0.9", "blocky", 0.9, 0.001),
+    )
+    for seed in args.seeds:
+        for name, style, mu, floor in cases:
+            tube, tail = straight_rough_tube(seed, style, mu, floor)
+            row = _run_tube(tube, sim, tail_s=tail)
+            rows[f"straight_{name}_seed{seed}"] = row
+            print(seed, name, np.round(row["progress_per_cycle_m"], 4), flush=True)
+    runs: dict = {}
+    for seed in args.seeds:
+        cfg = TubeConfig(
+            seed=seed, length=args.length, entrance_canal_length=6.5, wall_style="blocky"
+        )
+        samples: list = []
+        result = simulate(cfg, ROBOT, GAIT, SimConfig(max_time=args.max_time), samples.append)
+        t = np.array([s.t for s in samples])
+        mask = np.array([s.mask for s in samples])
+        poses = np.array([s.segment_poses for s in samples])
+        runs[str(seed)] = {
+            "reason": result.reason,
+            "progress_m": result.progress_m,
+            "sim_time_s": result.sim_time_s,
+            "cycles": result.cycles,
+            "progress_per_cycle": _stats(result.cycle_progress_m),
+            "anchor_slip_m": _stats(anchor_slip(t, mask, poses)),
+            "wall_time_s": result.wall_time_s,
+        }
+        print(seed, "run", runs[str(seed)]["reason"], round(result.progress_m, 2), flush=True)
+
+    def drift(kind: str) -> dict:
+        per_cycle = [p for k, r in rows.items() if kind in k for p in r["progress_per_cycle_m"]]
+        return _stats(np.abs(per_cycle))
+
+    return {
+        "cycles_per_run": args.cycles,
+        "block_length_m": TubeConfig().block_length,
+        "straight": rows,
+        "abs_frictionless_progress_per_cycle_m": {
+            "blocky": drift("blocky_frictionless"),
+            "smooth": drift("smooth_frictionless"),
+        },
+        "runs_length_m": args.length,
+        "runs": runs,
+    }
+
+
 def completion(args) -> dict:
     """Full default 20 m tubes: does the snake reach the end? (one run per seed)."""
     prior = _load().get("completion", {}).get("runs", {})
@@ -188,8 +260,18 @@ def main() -> None:
     c = sub.add_parser("completion")
     c.add_argument("--seeds", type=int, nargs="+", required=True)
     c.add_argument("--max-time", type=float, default=900.0)
+    k = sub.add_parser("blocky")
+    k.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    k.add_argument("--cycles", type=int, default=3)
+    k.add_argument("--length", type=float, default=3.0, help="random part of the run tubes (m)")
+    k.add_argument("--max-time", type=float, default=150.0)
     args = ap.parse_args()
-    table = {"progress": progress, "friction": friction, "frictionless": frictionless}
+    table = {
+        "progress": progress,
+        "friction": friction,
+        "frictionless": frictionless,
+        "blocky": blocky,
+    }
     data = {**table, "completion": completion}[args.what](args)
     _save(args.what, data)
 

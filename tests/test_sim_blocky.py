@@ -1,10 +1,11 @@
 """Blocky (piecewise-straight) walls in the simulator: one SDF shape whose corners add no
 energy, and a snake that crawls through a short blocky tube.
 
-The frictionless snake measurement lives in bench/sim_physics.py (``blocky``): in any tube
+The frictionless crawling measurement lives in bench/sim_physics.py (``blocky``): in any tube
 whose width varies (blocky or smooth bumps) the squeezed, frictionless snake is pushed along
-the width gradient and sloshes back and forth by metres per cycle, which is real physics, so
-the no-energy property is tested here on its own, with a box sliding along the corners.
+the width gradient and sloshes back and forth by up to metres per cycle while the gait runs,
+which is real physics, so "the walls add no energy" is tested here without the gait: a box
+sliding along the corners, and the snake with its posture held.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from proprioslam.robot import RobotModel
 from sim.gait import GaitConfig
 from sim.sdf import write_tube_sdf, write_tube_urdf
 from sim.tube import TubeConfig, generate_tube
-from sim.world import SimConfig, anchor_slip, import_pybullet, simulate
+from sim.world import SimConfig, anchor_slip, import_pybullet, simulate, simulate_tube
 
 ROBOT = RobotModel()
 GAIT = GaitConfig()
@@ -194,3 +195,32 @@ def test_snake_crawls_through_a_short_blocky_tube() -> None:
     slips = anchor_slip(t, mask, poses)
     assert len(slips) > 40
     assert np.median(slips) < 0.005, np.median(slips)
+
+
+@pytest.mark.slow
+def test_held_snake_in_frictionless_blocky_tube_gains_no_energy() -> None:
+    """The squeezed snake, its posture held (constant servo targets: passive, damping springs),
+    between frictionless blocky walls with no floor friction: the walls push it to and fro along
+    the width variation (real forces), but with nothing injecting energy its peak kinetic energy
+    cannot grow and it stays near where it started. (Seams in piecewise walls shot a snake
+    16 m along a straight tube in 5 cycles, FACTS.md.)"""
+    cfg = TubeConfig(
+        seed=1,
+        length=20.0,
+        entrance_canal_length=1.0,
+        turn_max_deg=0.0,
+        wall_style="blocky",
+        wall_friction=0.0,
+        floor_friction=0.0,
+    )
+    tube = generate_tube(cfg)
+    held = GaitConfig(mask_speed=1e-6)  # the mask never moves: the t = 0 sinusoid, held
+    samples: list = []
+    simulate_tube(tube, ROBOT, held, SimConfig(max_time=30.0), samples.append, tail_s=3.0)
+    poses = np.array([s.segment_poses for s in samples])
+    velocity = np.diff(poses[:, :, :2], axis=0) * SimConfig().control_rate_hz
+    kinetic = 0.5 * 0.1 * (velocity**2).sum(axis=(1, 2))  # J, 0.1 kg segments
+    third = len(kinetic) // 3
+    assert kinetic[-third:].max() <= 1.1 * kinetic[:third].max()
+    s_mid = tube.progress(poses[:, ROBOT.middle, :2])
+    assert np.abs(s_mid - s_mid[0]).max() < 1.5  # measured 0.8 m: sloshing, not travelling
