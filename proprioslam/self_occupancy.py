@@ -255,14 +255,25 @@ def _interior_cells(corners: np.ndarray, cell: float, chunk: int = 4096):
     inner_u = np.where(rect, a - su - margin, -1.0)
     inner_v = np.where(rect, b - sv - margin, -1.0)
 
-    def columns(sl: slice, half_u, half_v, grow):
-        """Rows (f, R) of footprints ``sl`` and the column range of cell centres in them."""
+    box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
+
+    def columns(sl: slice, half_u, half_v, grow, touch=False):
+        """Rows (f, R) of footprints ``sl`` and the column range of cell centres in them.
+
+        ``touch``: also the separating axes x and y of the cells (the footprint's box grown
+        by half a cell), which makes the touch test exact rather than a superset.
+        """
         rows = row0[sl, None] + np.arange(n_rows)[None, :]
         y = lo[1] + (rows + 0.5) * cell
         xmin, xmax = _row_intervals(ctr[sl], u[sl], v[sl], half_u[sl], half_v[sl], y)
+        ok = rows < ny
+        if touch:
+            xmin = np.maximum(xmin, box_lo[sl, 0, None] - h - margin)
+            xmax = np.minimum(xmax, box_hi[sl, 0, None] + h + margin)
+            ok &= (y >= box_lo[sl, 1, None] - h - margin) & (y <= box_hi[sl, 1, None] + h + margin)
         c0 = np.ceil((xmin - grow - lo[0]) / cell - 0.5)
         c1 = np.floor((xmax + grow - lo[0]) / cell - 0.5)
-        ok = (rows < ny) & (c0 <= c1)
+        ok &= c0 <= c1
         c0 = np.clip(np.where(ok, c0, 0), 0, nx - 1).astype(np.int64)
         c1 = np.clip(np.where(ok, c1, -1), -1, nx - 1).astype(np.int64)
         return rows, c0, c1, ok & (c0 <= c1)
@@ -283,7 +294,7 @@ def _interior_cells(corners: np.ndarray, cell: float, chunk: int = 4096):
     redundant = np.zeros(corners.shape[0], dtype=bool)
     outer_u, outer_v = a + su + margin, b + sv + margin
     for sl in chunks:
-        rows, t0, t1, t_ok = columns(sl, outer_u, outer_v, margin)
+        rows, t0, t1, t_ok = columns(sl, outer_u, outer_v, margin, touch=True)
         rr = np.where(t_ok, rows, 0)
         n_cov = prefix[rr, t1 + 1] - prefix[rr, t0]
         redundant[sl] = np.where(t_ok, n_cov == t1 - t0 + 1, True).all(axis=1)
