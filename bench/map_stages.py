@@ -4,7 +4,8 @@ evaluation, output writers) on one log, and the figures they produce.
 Why: issue 7's goal (a 20 m run mapped in < 3 s) needs every stage after the motion model to
 be a fraction of a second; this times them in isolation, by CPU time (``time.process_time``),
 so a loaded machine does not distort the numbers. The front end (log, motion model, stable
-poses, matching, pose graph) runs once and is cached in a pickle next to ``--cache``.
+poses, matching, pose graph) runs once and is cached in a pickle (``--cache``; ``--fresh``
+re-runs it after the front end's code changed).
 
     .venv/bin/python bench/map_stages.py /work/runs/logs/tube20_s2.mcap [--repeats 3]
 """
@@ -66,8 +67,11 @@ def main() -> None:
     ap.add_argument("log", type=Path)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cache", type=Path, default=None, help="front-end pickle")
+    ap.add_argument("--fresh", action="store_true", help="re-run the front end (new code)")
     args = ap.parse_args()
     cache = args.cache or Path(tempfile.gettempdir()) / f"map_stages_{args.log.stem}.pkl"
+    if args.fresh:
+        cache.unlink(missing_ok=True)
     res = front_end(args.log, cache)
     cfg, run = res.config, res.run
     m = res.motion
