@@ -86,17 +86,16 @@ class MatchConfig:
     # under the sum of both covariances; 11.34 is the 99% bound. Contours in a bend can slide
     # along it and fit at a wrong pose with a small residual and a too-small covariance.
     max_innovation_chi2: float = 11.34
-    # Covariance. Defaults calibrated on three simulated 20 m runs (tube seeds 1-3) against
-    # ground truth (bench/estimator_quality.py): accepted-match NEES mean 1.2, 1.1 % above
-    # 11.34 (was mean 9.7, 10.7 %), 2 accepted matches outside their 99 % ellipsoid (was 19).
-    # The trajectory is sensitive to them: control_point_sigma_m 0.003 gave node RMSE
-    # 0.105/0.065/0.080 m, 0.004 0.113/0.019/0.035, 0.005 0.120/0.021/0.018.
+    # Covariance. Defaults chosen on seven simulated 20 m runs against ground truth
+    # (bench/estimator_quality.py; tube seeds 1-3 at 50 solver iterations, then four more):
+    # accepted-match NEES mean 1.5, 0.5 % above 11.34 (was mean 8, 12 %), 2 of 430 accepted
+    # matches outside their 99 % ellipsoid (was 50); node RMSE below the previous settings on
+    # all seven. The trajectory is sensitive to the model-error sizes (see the commit log).
     sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
     # Normals over chords of +-this for the covariance (0: exact). The control-point term
     # below now models what smoothing stood for (contour wiggles); with it, exact normals
-    # gave better trajectories on all three runs (node RMSE 0.106/0.020/0.059 m vs
-    # 0.121/0.036/0.095 m with 0.45 and no model terms).
+    # gave the lower node RMSE on four of the seven runs (sum 0.770 m vs 0.797 m at 0.45).
     normal_smoothing_m: float = 0.0
     degenerate_sigma: float = 0.1  # directions the contours fix worse than this keep the guess
     degenerate_normal_smoothing_m: float = 0.45  # that test: normals over chords of +-this
@@ -105,7 +104,10 @@ class MatchConfig:
     # Model error: each contour control point (apex, inflection) misplaced by this much
     # (isotropic, independent), carried through the splines into the fit (0: off); see
     # _model_covariance.
-    control_point_sigma_m: float = 0.004
+    control_point_sigma_m: float = 0.006
+    # ... scaled by a curve's total turning (contour_bend) over this, up to 1: on a straight
+    # wall the apexes lie on the line; in a bend the splines cut it (inf: no scaling).
+    control_point_bend_rad: float = 0.6
     # Model error: the centre of the rotation the contours leave free (a slide along a bend)
     # is known to this much (m); see _with_rotation_centre_error (0: off).
     rotation_centre_sigma_m: float = 0.5
@@ -635,7 +637,9 @@ def _model_covariance(
         ):
             basis = control_point_basis(pts, curve)
             if basis is not None:
-                bases[pose, c] = basis
+                ref = cfg.control_point_bend_rad
+                scale = min(1.0, contour_bend(curve) / ref) if math.isfinite(ref) else 1.0
+                bases[pose, c] = (basis[0], basis[1] * scale)
                 cols[pose, c] = ncols
                 ncols += 2 * basis[1].shape[1]
     if ncols == 0:

@@ -21,6 +21,7 @@ from proprioslam.match import (
     _remap_degenerate,
     _total_covariance,
     _with_rotation_centre_error,
+    contour_bend,
     control_point_basis,
     match_contours,
 )
@@ -75,7 +76,7 @@ def test_control_point_basis_reproduces_the_contour():
 
 
 def test_in_a_constant_radius_arc_the_error_is_mostly_along_the_arc():
-    cfg = MatchConfig(control_point_sigma_m=0.004)
+    cfg = MatchConfig(control_point_sigma_m=0.004, control_point_bend_rad=math.inf)
     model, along = _model_cov(_arc(), 9.0, 9.6, cfg)
     across = np.array([-along[1], along[0]])
     var_along, var_across = along @ model[:2, :2] @ along, across @ model[:2, :2] @ across
@@ -83,20 +84,41 @@ def test_in_a_constant_radius_arc_the_error_is_mostly_along_the_arc():
     # A few millimetres of apex error make centimetres of slide: the contours barely fix it.
     assert math.sqrt(var_along) > 0.01
     # Linear in the assumed control-point error.
-    model2, _ = _model_cov(_arc(), 9.0, 9.6, MatchConfig(control_point_sigma_m=0.008))
+    model2, _ = _model_cov(
+        _arc(), 9.0, 9.6, MatchConfig(control_point_sigma_m=0.008, control_point_bend_rad=math.inf)
+    )
     np.testing.assert_allclose(model2, 4.0 * model, rtol=1e-9, atol=1e-15)
     zero, _ = _model_cov(_arc(), 9.0, 9.6, MatchConfig(control_point_sigma_m=0.0))
     assert not np.any(zero)
 
 
 def test_a_straight_to_bend_contour_fixes_the_slide_better_than_an_arc():
-    cfg = MatchConfig(control_point_sigma_m=0.004)
+    cfg = MatchConfig(control_point_sigma_m=0.004, control_point_bend_rad=math.inf)
     # Robot poses straddling the start of the bend (the body is ~3.5 m long in the tube).
     junction, along_j = _model_cov(_straight_to_bend(), 9.4, 10.0, cfg)
     arc, along_a = _model_cov(_arc(), 9.4, 10.0, cfg)
     var_j = along_j @ junction[:2, :2] @ along_j
     var_a = along_a @ arc[:2, :2] @ along_a
     assert var_j < 0.25 * var_a
+
+
+def test_control_point_error_scales_with_the_bend_of_the_curves():
+    # A straight tube: (almost) no bend, (almost) no control-point term; an arc bending more
+    # than the reference gets the full term; a reference twice the bend halves the sd.
+    straight_tube = make_tube(16.0, lambda s: np.zeros_like(s))
+    small, _ = _model_cov(straight_tube, 9.0, 9.47, MatchConfig(control_point_bend_rad=0.6))
+    unscaled, _ = _model_cov(straight_tube, 9.0, 9.47, MatchConfig(control_point_bend_rad=math.inf))
+    assert np.trace(small) < 0.05 * np.trace(unscaled)  # spline wiggles: ~0.07 rad of bend
+    full, _ = _model_cov(_arc(), 9.0, 9.6, MatchConfig(control_point_bend_rad=math.inf))
+    bent, _ = _model_cov(_arc(), 9.0, 9.6, MatchConfig(control_point_bend_rad=0.6))
+    np.testing.assert_allclose(bent, full, rtol=1e-9, atol=1e-15)  # arc bends > 0.6 rad
+    bend = max(
+        contour_bend(x)
+        for u in (9.0, 9.6)
+        for x in extract_contours(snake_in_tube(_arc(), ROBOT, u).q, ROBOT).curves()
+    )
+    half, _ = _model_cov(_arc(), 9.0, 9.6, MatchConfig(control_point_bend_rad=2.0 * bend))
+    assert 0.1 * np.trace(full) < np.trace(half) <= 0.25 * np.trace(full) * (1 + 1e-9)
 
 
 def test_rotation_centre_error_adds_lever_times_heading_variance():
