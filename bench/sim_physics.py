@@ -5,6 +5,7 @@
     .venv/bin/python bench/sim_physics.py frictionless  # wall + floor friction 0: no progress
     .venv/bin/python bench/sim_physics.py completion --seeds 0 1 2   # 20 m tubes completed
     .venv/bin/python bench/sim_physics.py blocky --seeds 0 1 2  # piecewise-straight walls
+    .venv/bin/python bench/sim_physics.py zigzag --seeds 0 1    # corners, constant width
 
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
 the command line, the configs and the machine, so every number says where it came from. Run
@@ -29,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from proprioslam.atomic import atomic_write_text
 from proprioslam.robot import RobotModel  # noqa: E402
 from sim.gait import GaitConfig  # noqa: E402
-from sim.tube import TubeConfig, arc_tube, generate_tube  # noqa: E402
+from sim.tube import Tube, TubeConfig, arc_tube, generate_tube  # noqa: E402
 from sim.world import SimConfig, anchor_slip, simulate, simulate_tube  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results" / "sim_physics.json"
@@ -191,6 +192,33 @@ def blocky(args) -> dict:
     }
 
 
+def zigzag_tube(seed: int, amplitude: float, piece: float = 0.25, length: float = 16.0):
+    """A straight, constant-width (0.42 m) channel whose two walls are parallel and zigzag
+    together: piecewise straight with shared corners, each shifted sideways by up to
+    ``amplitude``. Corners without width variation; frictionless walls and floor."""
+    rng = np.random.default_rng(seed)
+    inner = np.arange(2.0 + piece, length - 0.2, piece)
+    corners = np.concatenate([[0.0, 2.0], inner + rng.uniform(-0.03, 0.03, inner.size), [length]])
+    shift = np.concatenate([[0.0, 0.0], rng.uniform(-amplitude, amplitude, inner.size), [0.0]])
+    s = np.union1d(np.linspace(0.0, length, int(round(length / 0.02)) + 1), corners)
+    z = np.interp(s, corners, shift)
+    centre = np.stack([s, np.zeros_like(s)], axis=-1)
+    cfg = TubeConfig(wall_friction=0.0, floor_friction=0.0)
+    return Tube(cfg, s, centre, np.zeros_like(s), 0.21 + z, 0.21 - z)
+
+
+def zigzag(args) -> dict:
+    """Frictionless progress per cycle in constant-width zigzag channels (corners only)."""
+    sim = SimConfig(max_time=args.cycles * CYCLE)
+    rows = {}
+    for amplitude in args.amplitudes:
+        for seed in args.seeds:
+            row = _run_tube(zigzag_tube(seed, amplitude), sim, tail_s=4.0)
+            rows[f"amplitude{amplitude}_seed{seed}"] = row
+            print(amplitude, seed, np.round(row["progress_per_cycle_m"], 4), flush=True)
+    return {"cycles_per_run": args.cycles, "rows": rows}
+
+
 def completion(args) -> dict:
     """Full default 20 m tubes: does the snake reach the end? (one run per seed)."""
     prior = _load().get("completion", {}).get("runs", {})
@@ -265,8 +293,13 @@ def main() -> None:
     k.add_argument("--cycles", type=int, default=3)
     k.add_argument("--length", type=float, default=3.0, help="random part of the run tubes (m)")
     k.add_argument("--max-time", type=float, default=150.0)
+    z = sub.add_parser("zigzag")
+    z.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    z.add_argument("--cycles", type=int, default=3)
+    z.add_argument("--amplitudes", type=float, nargs="+", default=[0.005, 0.001])
     args = ap.parse_args()
     table = {
+        "zigzag": zigzag,
         "progress": progress,
         "friction": friction,
         "frictionless": frictionless,
