@@ -25,6 +25,7 @@ earlier one's frame, from the odometry guess, measures the odometry's error.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -597,6 +598,28 @@ def control_point_basis(
     return arc * (total / arc[-1]), basis
 
 
+def _curve_basis(
+    points: np.ndarray, curve: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """``control_point_basis`` and ``contour_bend`` of one curve, cached by content: a
+    stable pose takes part in up to four matches, each asking twice."""
+    return _curve_basis_cached(points.tobytes(), points.shape, curve.tobytes(), curve.shape)
+
+
+@functools.lru_cache(maxsize=512)
+def _curve_basis_cached(
+    points: bytes, points_shape: tuple, curve: bytes, curve_shape: tuple
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    pts = np.frombuffer(points).reshape(points_shape)
+    poly = np.frombuffer(curve).reshape(curve_shape)
+    basis = control_point_basis(pts, poly)
+    if basis is None:
+        return None
+    for a in basis:
+        a.setflags(write=False)
+    return basis[0], basis[1], contour_bend(poly)
+
+
 def _control_points(c: Contours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The control points of ``Contours.curves()``, in the same order."""
     return c.peak_points, c.trough_points, c.centre_points
@@ -635,13 +658,14 @@ def _model_covariance(
         for c, (pts, curve) in enumerate(
             zip(_control_points(contours), contours.curves(), strict=True)
         ):
-            basis = control_point_basis(pts, curve)
-            if basis is not None:
+            cached = _curve_basis(np.asarray(pts, dtype=float), np.asarray(curve, dtype=float))
+            if cached is not None:
+                grid, basis, bend = cached
                 ref = cfg.control_point_bend_rad
-                scale = min(1.0, contour_bend(curve) / ref) if math.isfinite(ref) else 1.0
-                bases[pose, c] = (basis[0], basis[1] * scale)
+                scale = min(1.0, bend / ref) if math.isfinite(ref) else 1.0
+                bases[pose, c] = (grid, basis * scale)
                 cols[pose, c] = ncols
-                ncols += 2 * basis[1].shape[1]
+                ncols += 2 * basis.shape[1]
     if ncols == 0:
         return np.zeros((3, 3))
     g = np.zeros((2 * n, k, ncols))
