@@ -132,9 +132,9 @@ def test_rotation_centre_error_adds_lever_times_heading_variance():
     assert out is not cov and cov[0, 0] == 4e-6  # the input is left alone
 
 
-def test_total_covariance_covers_a_slide_along_an_arc_with_model_error():
-    """Contours from postures half a wave apart in an arc: the fit's error is inside the
-    covariance with the model terms on."""
+def test_model_terms_only_add_to_the_covariance():
+    """Postures half a wave apart in an arc: the model terms add a positive semi-definite
+    part, and more translation variance."""
     tube = _arc()
     pa, pb = snake_in_tube(tube, ROBOT, 9.0), snake_in_tube(tube, ROBOT, 9.55, phase=1.0)
     a, b = extract_contours(pa.q, ROBOT), extract_contours(pb.q, ROBOT)
