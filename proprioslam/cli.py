@@ -150,15 +150,28 @@ def sweep_command(
     length: float = typer.Option(20.0, "--length", help="Tube length after the canal (m)."),
     jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes (one run each)."),
     out: Path = typer.Option(..., "--out", "-o", help="Sweep folder; an existing one resumes."),
+    config: Path | None = typer.Option(
+        None, "--config", "-c", help="JSON or TOML estimator config for the mapping."
+    ),
+    remap: bool = typer.Option(
+        False, "--remap", help="Map finished runs again from their logs (no new simulation)."
+    ),
 ) -> None:
     """Run the paper's Fig. 10 experiment: record and map every (value, tube), resumably."""
+    from functools import partial
+
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
+    from proprioslam.config import ConfigError, load_config
     from proprioslam.sweep import SweepError, make_grid, parse_values, run_sweep, summarise
     from sim.experiment import record_and_map  # lazily: only `record` and `sweep` run physics
 
+    try:
+        cfg = load_config(config)
+    except ConfigError as exc:
+        fail(str(exc))
     try:
         if jobs < 1:
             raise SweepError(f"--jobs must be at least 1, got {jobs}")
@@ -178,7 +191,8 @@ def sweep_command(
             if row.get("status") != "ok":
                 bar.console.print(f"run {row['value']:g} seed {row['seed']}: {row['status']}")
 
-        rows = run_sweep(specs, out, jobs=jobs, run_one=record_and_map, progress=advance)
+        run_one = partial(record_and_map, config=cfg)
+        rows = run_sweep(specs, out, jobs=jobs, run_one=run_one, progress=advance, remap=remap)
     table = Table(title=f"termination error (m) by {param}")
     for col in ("value", "runs", "failed", "raw median [q1, q3]", "optimised median [q1, q3]"):
         table.add_column(col, justify="right")

@@ -211,11 +211,14 @@ def run_sweep(
     jobs: int = 1,
     run_one: RunOne,
     progress: Progress | None = None,
+    remap: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every spec not yet complete in `jobs` worker processes; return all rows.
 
     results.csv is rewritten after every finished run and the box plots at the end, so an
-    interrupted sweep leaves a consistent table of what is done.
+    interrupted sweep leaves a consistent table of what is done. With ``remap`` finished runs
+    are done again too: the real `run_one` reuses a run's complete log, so this maps every
+    recorded run with the current estimator and config without simulating again.
     """
     if jobs < 1:
         raise SweepError(f"--jobs must be at least 1, got {jobs}")
@@ -226,7 +229,7 @@ def run_sweep(
     pending: list[int] = []
     done = 0
     for i, spec in enumerate(specs):
-        row = completed_row(out / "runs" / spec.name)
+        row = None if remap else completed_row(out / "runs" / spec.name)
         if row is None:
             pending.append(i)
             continue

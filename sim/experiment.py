@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from proprioslam.config import MapConfig
 from proprioslam.pipeline import run as map_run
 from proprioslam.pipeline import write_outputs
 from proprioslam.robot import RobotModel
@@ -21,11 +22,12 @@ from sim.tube import TubeConfig
 from sim.world import SimConfig
 
 
-def record_and_map(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
-    """The real run: simulate the spec into `run.mcap`, then map it into `map/`.
+def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None) -> dict[str, Any]:
+    """The real run: simulate the spec into `run.mcap`, then map it into `map/` with `config`.
 
     A complete `run.mcap` (the recorder renames it into place on close) is reused, so a sweep
-    interrupted while mapping does not simulate again.
+    interrupted while mapping does not simulate again, and `sweep --remap` maps recorded runs
+    with another estimator config without simulating.
     """
     section, field_name = PARAMETERS[spec.parameter]
     tube_kw: dict[str, Any] = {"seed": spec.seed, "length": spec.length}
@@ -51,7 +53,7 @@ def record_and_map(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         write_json(run_dir / "sim.json", sim_info)
     elif (run_dir / "sim.json").is_file():
         sim_info = json.loads((run_dir / "sim.json").read_text())
-    result = map_run(log)
+    result = map_run(log, config)
     write_outputs(result, run_dir / "map", force=True)
     report = json.loads((run_dir / "map" / "report.json").read_text())
     return {**report, **sim_info}

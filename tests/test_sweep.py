@@ -108,6 +108,25 @@ def test_sweep_resumes_skipping_complete_runs(tmp_path: Path) -> None:
     ]
 
 
+def test_remap_does_every_finished_run_again(tmp_path: Path) -> None:
+    specs = sweep.make_grid("segment-width", [0.04, 0.06], range(2), 3.0)
+    sweep.run_sweep(specs, tmp_path, jobs=1, run_one=fake_run_one)
+    sweep.run_sweep(specs, tmp_path, jobs=1, run_one=fake_run_one)  # resume: nothing to do
+    assert len(calls(tmp_path)) == 4
+    skipped = []
+    rows = sweep.run_sweep(
+        specs,
+        tmp_path,
+        jobs=2,
+        run_one=fake_run_one,
+        progress=lambda *a: skipped.append(a[3]),
+        remap=True,
+    )
+    assert sorted(calls(tmp_path)[4:]) == sorted(s.name for s in specs)
+    assert skipped == [False] * 4 and all(r["status"] == "ok" for r in rows)
+    assert len(read_csv(tmp_path / "results.csv")) == 4
+
+
 def test_a_failing_run_is_a_row_and_is_retried_on_resume(tmp_path: Path) -> None:
     specs = sweep.make_grid("segment-width", [0.05, 0.5], range(2), 3.0)
     rows = sweep.run_sweep(specs, tmp_path, jobs=2, run_one=fake_run_one)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -53,3 +54,16 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
     ]
     with open(out / "results.csv", newline="") as fh:
         assert list(csv.DictReader(fh)) == rows
+    # Remap with another estimator config: the logs stay, every map is made again with it.
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text('{"graph": {"method": "isam2"}}')
+    res = CliRunner().invoke(app, [*args, "--remap", "--config", str(cfg)])
+    assert res.exit_code == 0, res.output
+    assert [p.stat().st_mtime_ns for p in logs] == [s[0] for s in stamps]
+    for p in logs:
+        assert (p.parent / "map" / "report.json").stat().st_mtime_ns > stamps[logs.index(p)][1]
+        used = json.loads((p.parent / "map" / "config.json").read_text())
+        assert used["graph"]["method"] == "isam2"
+    res = CliRunner().invoke(app, [*args, "--config", str(tmp_path / "missing.json")])
+    assert res.exit_code != 0 and "config file not found" in res.output
+    assert "Traceback" not in res.output
