@@ -55,10 +55,13 @@ class MotionModelConfig:
     max_average: int = 24  # samples a new reference point's world position is averaged over
     joint_noise_rad: float | None = None  # white joint-angle noise; None: estimate from data
     joint_noise_floor_rad: float = 1e-4  # lower bound of the estimate (encoder resolution)
-    # anchor creep, m per sqrt(m) travelled; odometry NEES between stable poses on three 20 m
-    # runs: mean 2.9/3.0/3.4 at 0.0005 (1.6/1.7/2.2 at 0.001: too pessimistic, so the match
-    # gate could not see wrong matches); bench/estimator_quality.py
-    slip_sigma_m: float = 0.0005
+    # anchor creep, m per sqrt(m) travelled, calibrated by the odometry NEES between stable
+    # poses (bench/estimator_quality.py; 3 = honest). Six 20 m runs at the current sim defaults
+    # (20 solver iterations): NEES mean 4.5/5.4/5.7/2.9/7.7/3.4 at 0.001, 7.3/11.9/13.4/4.8/
+    # 15.0/5.6 at 0.0005 (the value fitted to older 50-iteration runs, NEES ~3 there, ~1.8
+    # at 0.001). Mean over nine runs at 0.001 vs 0.0005: node RMSE 0.099 vs 0.107 m, IoU
+    # 0.747 vs 0.736 (five runs better, four worse); bench/results/estimator_quality_slip.json
+    slip_sigma_m: float = 0.001
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)

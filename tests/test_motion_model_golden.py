@@ -21,8 +21,10 @@ from proprioslam.robot import RobotModel
 
 GOLDEN = Path(__file__).parent / "data" / "motion_model_golden.npz"
 CONFIGS = {
-    "default": MotionModelConfig(),
-    "fixed": MotionModelConfig(joint_noise_rad=0.002, checkpoint_every=64, max_average=8),
+    "default": MotionModelConfig(slip_sigma_m=0.0005),  # the default when the file was made
+    "fixed": MotionModelConfig(
+        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, slip_sigma_m=0.0005
+    ),
 }
 
 
@@ -67,7 +69,7 @@ def test_single_anchor_gap_and_promotion_match_the_python_implementation(golden)
     n = act.shape[0]
     t = golden["t"][:n]
     body = RobotModel().joint_positions(golden["measured"][:n])
-    cfg = MotionModelConfig(joint_noise_rad=0.003, checkpoint_every=32)
+    cfg = MotionModelConfig(joint_noise_rad=0.003, checkpoint_every=32, slip_sigma_m=0.0005)
     tr = _trace(t, body, act, cfg.max_average)
     assert tr.single.sum() == 10 and tr.gap.sum() == 51  # the branches this case is for
     np.testing.assert_array_equal(tr.single, golden["crafted_single"])
