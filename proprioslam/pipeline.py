@@ -64,6 +64,9 @@ class Result:
     graph: PoseGraph
     timing_s: dict[str, float] = field(default_factory=dict)
     evaluation: dict[str, float] = field(default_factory=dict)
+    # (t, poses) true robot poses in this frame, set by evaluation code when the log has ground
+    # truth (for trajectory_ground_truth.tum); no estimator stage reads it
+    trajectory_ground_truth: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def contacts_raw(self) -> np.ndarray:
@@ -318,9 +321,9 @@ def run(
     )
     if evaluate:
         with _stage(timing, "evaluation", progress):
-            from proprioslam.evaluation.report import evaluate_result
+            from proprioslam.evaluation.report import evaluate_into
 
-            result.evaluation = evaluate_result(result)
+            evaluate_into(result)
     return result
 
 
@@ -339,6 +342,8 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
         t = result.run.t
         export.write_tum(tmp / "trajectory_raw.tum", t, result.trajectory_raw)
         export.write_tum(tmp / "trajectory_optimised.tum", t, result.trajectory_optimised)
+        if result.trajectory_ground_truth is not None:
+            export.write_tum(tmp / "trajectory_ground_truth.tum", *result.trajectory_ground_truth)
         result.graph.write_g2o(tmp / "pose_graph.g2o")
         export.write_result_layers(tmp, result)
         (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")

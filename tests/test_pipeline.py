@@ -112,7 +112,9 @@ def demo_outputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 @needs_demo
 def test_map_writes_every_fixed_output(demo_outputs: tuple[Path, Path]) -> None:
     with_gt, without_gt = demo_outputs
-    assert {p.name for p in with_gt.iterdir()} == FIXED_OUTPUTS
+    assert {p.name for p in without_gt.iterdir()} == FIXED_OUTPUTS
+    # with ground truth in the log, evaluation adds the true trajectory (for evo and friends)
+    assert {p.name for p in with_gt.iterdir()} == FIXED_OUTPUTS | {"trajectory_ground_truth.tum"}
     report = json.loads((with_gt / "report.json").read_text())
     assert ALWAYS_KEYS | GT_KEYS <= set(report)
     bare = json.loads((without_gt / "report.json").read_text())
@@ -122,6 +124,34 @@ def test_map_writes_every_fixed_output(demo_outputs: tuple[Path, Path]) -> None:
     assert tum.shape == (report["n_samples"], 8)
     np.testing.assert_allclose(tum[:, 3], 0.0)  # planar: z = 0
     np.testing.assert_allclose(np.linalg.norm(tum[:, 4:], axis=1), 1.0, atol=1e-9)
+
+
+@needs_demo
+def test_ground_truth_tum_is_the_first_pose_frame_of_the_ate(
+    demo_outputs: tuple[Path, Path],
+) -> None:
+    """trajectory_ground_truth.tum is in the estimator's frame, so a TUM tool comparing it with
+    the estimate unaligned gets report.json's first-pose-aligned ATE; no file without GT."""
+    from proprioslam.evaluation.metrics import evaluate_trajectory
+
+    with_gt, without_gt = demo_outputs
+    assert not (without_gt / "trajectory_ground_truth.tum").exists()
+
+    def load(path: Path) -> tuple[np.ndarray, np.ndarray]:
+        a = np.loadtxt(path)
+        return a[:, 0], np.column_stack([a[:, 1], a[:, 2], 2 * np.arctan2(a[:, 6], a[:, 7])])
+
+    t_gt, gt = load(with_gt / "trajectory_ground_truth.tum")
+    t_est, est = load(with_gt / "trajectory_optimised.tum")
+    assert t_gt[0] == t_est[0]
+    np.testing.assert_allclose(gt[0], [0.0, 0.0, 0.0], atol=1e-8)
+    report = json.loads((with_gt / "report.json").read_text())
+    errors = evaluate_trajectory(t_est, est, t_gt, gt)
+    assert errors.ate_rmse_m == pytest.approx(report["ate_rmse_optimised_m"], abs=1e-7)
+    # unaligned: the same number, since both start at the origin of one frame
+    diff = est[np.isin(t_est, t_gt), :2] - gt[np.isin(t_gt, t_est), :2]
+    unaligned = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+    assert unaligned == pytest.approx(errors.ate_rmse_m, rel=0.05)
 
 
 @needs_demo

@@ -15,7 +15,7 @@ import numpy as np
 from proprioslam.evaluation.ground_truth import GroundTruth, read_ground_truth
 from proprioslam.evaluation.map_metrics import MapMetricsConfig, evaluate_maps, to_frame
 from proprioslam.evaluation.metrics import associate, evaluate_trajectory
-from proprioslam.robot import footprint_corners
+from proprioslam.robot import footprint_corners, relative
 
 if TYPE_CHECKING:  # the pipeline imports this module lazily; no import cycle at run time
     from proprioslam.pipeline import Result
@@ -24,6 +24,29 @@ if TYPE_CHECKING:  # the pipeline imports this module lazily; no import cycle at
 def true_robot_poses(gt: GroundTruth, middle: int) -> np.ndarray:
     """The ground-truth robot pose (middle segment, DESIGN.md) at every ground-truth sample."""
     return gt.segment_poses[:, middle, :]
+
+
+def ground_truth_trajectory(result: Result, gt: GroundTruth | None) -> tuple | None:
+    """The true robot poses ``(t, poses)`` in the estimator's world frame, or None.
+
+    The estimator's world is the robot pose at its first sample, so the ground truth is moved
+    by the inverse of the true pose at that time. Written as `trajectory_ground_truth.tum`: evo
+    (or any TUM tool) then compares it with the estimates without alignment, which is the
+    first-pose alignment of `ate_rmse_*_m`.
+    """
+    if gt is None or gt.t.size == 0:
+        return None
+    gt_robot = true_robot_poses(gt, result.run.robot.middle)
+    origin = associate(result.run.t[:1], gt.t, gt_robot).gt[0]
+    return gt.t.copy(), relative(origin, gt_robot)
+
+
+def evaluate_into(result: Result) -> None:
+    """Read the log's ground truth once and attach what it gives to ``result``: the report
+    figures (`result.evaluation`) and the true trajectory (`result.trajectory_ground_truth`)."""
+    gt = read_ground_truth(result.run.path)
+    result.evaluation = evaluate_result(result, gt) if gt is not None else {}
+    result.trajectory_ground_truth = ground_truth_trajectory(result, gt)
 
 
 def evaluate_result(
