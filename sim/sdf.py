@@ -128,3 +128,13 @@ def write_tube_urdf(cdf_path: Path, path: Path) -> Path:
 """
     atomic_write_text(path, text)
     return path
+
+
+def load_tube(p, tube: Tube, folder: Path, client: int) -> int:
+    """Write the tube's SDF and URDF into ``folder`` and load it as a fixed body; its id.
+
+    Bullet reads the ``.cdf`` while loading, so the folder may go once this returns.
+    """
+    cdf = write_tube_sdf(tube, Path(folder) / "tube.cdf")
+    urdf = write_tube_urdf(cdf, Path(folder) / "tube.urdf")
+    return p.loadURDF(str(urdf), useFixedBase=True, physicsClientId=client)

@@ -30,7 +30,7 @@ import numpy as np
 
 from proprioslam.robot import RobotModel
 from sim.gait import GaitConfig, commanded_angles
-from sim.sdf import write_tube_sdf, write_tube_urdf
+from sim.sdf import load_tube
 from sim.snake import SnakeHandles, segment_mass, snake_urdf
 from sim.tube import Tube, TubeConfig, generate_tube
 
@@ -192,12 +192,10 @@ class _World:
             physicsClientId=c,
         )
         p.setGravity(0, 0, 0, physicsClientId=c)
-        cdf = write_tube_sdf(tube, workdir / "tube.cdf")
-        tube_urdf = write_tube_urdf(cdf, workdir / "tube.urdf")
         snake_path = workdir / "snake.urdf"
         snake_path.write_text(snake_urdf(robot))
         with _quiet_stdout():
-            self.tube_body = p.loadURDF(str(tube_urdf), useFixedBase=True, physicsClientId=c)
+            self.tube_body = load_tube(p, tube, workdir, c)
         p.changeDynamics(
             self.tube_body,
             -1,

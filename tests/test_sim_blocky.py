@@ -18,7 +18,7 @@ import pytest
 
 from proprioslam.robot import RobotModel
 from sim.gait import GaitConfig
-from sim.sdf import write_tube_sdf, write_tube_urdf
+from sim.sdf import load_tube
 from sim.tube import TubeConfig, generate_tube
 from sim.world import SimConfig, anchor_slip, import_pybullet, simulate, simulate_tube
 
@@ -60,12 +60,7 @@ def test_box_sliding_along_blocky_corners_gains_no_energy() -> None:
         )
         p.setGravity(0, 0, 0, physicsClientId=client)
         with tempfile.TemporaryDirectory() as tmp:
-            cdf = write_tube_sdf(tube, Path(tmp) / "t.cdf")
-            wall = p.loadURDF(
-                str(write_tube_urdf(cdf, Path(tmp) / "t.urdf")),
-                useFixedBase=True,
-                physicsClientId=client,
-            )
+            wall = load_tube(p, tube, Path(tmp), client)
             (Path(tmp) / "slider.urdf").write_text(
                 _SLIDER.format(m=mass, lx=0.15, ly=0.05, lz=0.05)
             )
@@ -124,12 +119,7 @@ def test_bullet_normals_on_blocky_pieces_are_the_pieces_normals() -> None:
     client = p.connect(p.DIRECT)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            cdf = write_tube_sdf(tube, Path(tmp) / "t.cdf")
-            wall = p.loadURDF(
-                str(write_tube_urdf(cdf, Path(tmp) / "t.urdf")),
-                useFixedBase=True,
-                physicsClientId=client,
-            )
+            wall = load_tube(p, tube, Path(tmp), client)
         half = [0.075, 0.025, 0.025]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         rng = np.random.default_rng(1)

@@ -16,7 +16,7 @@ import pytest
 
 from proprioslam.robot import RobotModel, footprint_corners, relative
 from sim.gait import GaitConfig
-from sim.sdf import cell_node_offsets, sdf_bytes, write_tube_sdf, write_tube_urdf
+from sim.sdf import cell_node_offsets, load_tube, sdf_bytes
 from sim.tube import TubeConfig, arc_tube, generate_tube
 from sim.world import SimConfig, anchor_slip, import_pybullet, simulate, simulate_tube
 
@@ -70,12 +70,7 @@ def test_bullet_reads_the_sdf_as_the_tube_field(wall_style: str) -> None:
     client = p.connect(p.DIRECT)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            cdf = write_tube_sdf(tube, Path(tmp) / "t.cdf")
-            body = p.loadURDF(
-                str(write_tube_urdf(cdf, Path(tmp) / "t.urdf")),
-                useFixedBase=True,
-                physicsClientId=client,
-            )
+            body = load_tube(p, tube, Path(tmp), client)
         half = [0.5 * ROBOT.segment_length, 0.5 * ROBOT.segment_width, 0.5 * ROBOT.segment_height]
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         rng = np.random.default_rng(0)
