@@ -126,6 +126,8 @@ def execute(run_one: RunOne, spec: RunSpec, run_dir: Path) -> dict[str, Any]:
         figures = run_one(spec, run_dir)
     except Exception as exc:  # one bad run must not stop a night-long sweep
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        # a marker left by an earlier run (before `--remap`) no longer says this run is done
+        (run_dir / ROW_FILE).unlink(missing_ok=True)
         return {
             **_spec_row(spec),
             "status": f"failed: {type(exc).__name__}: {message}",

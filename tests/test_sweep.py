@@ -127,6 +127,21 @@ def test_remap_does_every_finished_run_again(tmp_path: Path) -> None:
     assert len(read_csv(tmp_path / "results.csv")) == 4
 
 
+def test_a_run_failing_on_remap_loses_its_old_completion_marker(tmp_path: Path) -> None:
+    specs = sweep.make_grid("wall-friction", [0.5], range(2), 3.0)
+    (tmp_path / "runs" / specs[1].name).mkdir(parents=True)
+    (tmp_path / "runs" / specs[1].name / "allow").touch()  # seed 1 at 0.5 succeeds this time
+    sweep.run_sweep(specs, tmp_path, jobs=1, run_one=fake_run_one)
+    assert (tmp_path / "runs" / specs[1].name / sweep.ROW_FILE).is_file()
+    (tmp_path / "runs" / specs[1].name / "allow").unlink()  # and fails when mapped again
+    rows = sweep.run_sweep(specs, tmp_path, jobs=1, run_one=fake_run_one, remap=True)
+    assert [r["status"].split(":")[0] for r in rows] == ["ok", "failed"]
+    assert not (tmp_path / "runs" / specs[1].name / sweep.ROW_FILE).exists()
+    # so a later resume does it again instead of reporting the stale result
+    sweep.run_sweep(specs, tmp_path, jobs=1, run_one=fake_run_one)
+    assert calls(tmp_path)[-1] == specs[1].name
+
+
 def test_a_failing_run_is_a_row_and_is_retried_on_resume(tmp_path: Path) -> None:
     specs = sweep.make_grid("segment-width", [0.05, 0.5], range(2), 3.0)
     rows = sweep.run_sweep(specs, tmp_path, jobs=2, run_one=fake_run_one)
