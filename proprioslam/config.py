@@ -32,6 +32,7 @@ class GraphConfig:
     """How the pose graph is built and solved."""
 
     max_match_span: int = 2  # match stable pose i with i+1 .. i+span (overlapping poses)
+    cycle_confirmation: bool = True  # take back gated matches a match triangle agrees with
     robust: str | None = "huber"  # robust kernel on match factors (None, huber, cauchy, ...)
     robust_k: float = 1.345
     method: str = "lm"  # "lm" (batch Levenberg-Marquardt) or "isam2"

@@ -36,6 +36,7 @@ __all__ = [
     "extract_contours",
     "find_sinusoid_features",
     "fit_contour",
+    "offset_contour",
 ]
 
 
@@ -56,6 +57,10 @@ class ContourConfig:
     wall_offset: bool = True  # "spline" only: move the apex outwards by half the segment width
     centre: str = "inflections"  # centreline through the "inflections" (paper) or through the
     # "midpoints" of consecutive peak-trough pairs (exact in a straight tube, see module doc)
+    walls: str = "offset"  # wall contours: "offset" from the centreline through the apexes
+    # (see offset_contour) or "spline" through the apexes (the paper). On a 2 m bend four
+    # apexes 1.2 m apart give a spline up to 9 mm off the wall, differently for every pose,
+    # and matches then slid along the bend (seed 9: 60-150 mm, heading 35-70 mrad)
     spacing_m: float = 0.02  # spacing of the dense polylines
     body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes
 
@@ -207,6 +212,64 @@ def fit_contour(points: np.ndarray, spacing: float) -> np.ndarray:
     return CubicSpline(u, points, bc_type=bc)(uu)
 
 
+def offset_contour(centre: np.ndarray, points: np.ndarray, spacing: float = 0.02) -> np.ndarray:
+    """A wall contour that follows the centreline, through the wall's apexes.
+
+    Why: an apex touches a wall every ~1.2 m (one wavelength), the inflections come twice as
+    often, so the centreline knows the bend's shape far better than a spline through ~4 apexes
+    (interpolation error grows as spacing^4 * curvature^3). Each apex is written as (arc
+    length ``s_k`` along the centreline, signed offset ``d_k`` along its left normal); the
+    offset, which changes slowly (tube width, the inflections' slight shift to the inside of a
+    bend), is interpolated by a cubic spline in ``s``, and the wall is ``centre(s) + d(s) n(s)``
+    between the first and last apex, passing through every apex, with points ``spacing``
+    apart or closer. ``centre`` is a dense polyline and both run tail end first.
+    """
+    centre = np.asarray(centre, dtype=float).reshape(-1, 2)
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(points) < 2 or len(centre) < 2:
+        raise ContourError("an offset contour needs 2 apexes and a centreline")
+    seg = np.diff(centre, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    keep = length > 1e-12
+    seg, length = seg[keep], length[keep]
+    start = centre[:-1][keep]
+    u = seg / length[:, None]
+    arc = np.r_[0.0, np.cumsum(length)]
+    # Closest point of every apex on the centreline (all segments at once).
+    rel = points[:, None, :] - start[None]
+    tau = np.clip(np.einsum("psk,sk->ps", rel, u), 0.0, length)
+    foot = start[None] + tau[..., None] * u[None]
+    j = np.argmin(np.hypot(*(points[:, None, :] - foot).transpose(2, 0, 1)), axis=1)
+    s_k = arc[j] + tau[np.arange(len(points)), j]
+    normal = np.c_[-u[:, 1], u[:, 0]]
+    d_k = np.einsum("pk,pk->p", points - foot[np.arange(len(points)), j], normal[j])
+    if np.any(np.diff(s_k) <= 1e-6):
+        raise ContourError("apexes do not follow the centreline from tail to head")
+    if len(points) == 2:
+        offset = lambda s: np.interp(s, s_k, d_k)  # noqa: E731
+    else:
+        offset = CubicSpline(s_k, d_k, bc_type="natural" if len(points) < 4 else "not-a-knot")
+    # Vertex normals of the centreline (mean of the adjacent segments' directions).
+    tv = np.vstack([u[:1], u[:-1] + u[1:], u[-1:]])
+    tv /= np.hypot(tv[:, 0], tv[:, 1])[:, None]
+    nv = np.c_[-tv[:, 1], tv[:, 0]]
+    inner = (arc > s_k[0]) & (arc < s_k[-1])
+    ss = np.union1d(arc[inner], s_k)
+    cx = np.interp(ss, arc, np.r_[start[:, 0], centre[-1, 0]])
+    cy = np.interp(ss, arc, np.r_[start[:, 1], centre[-1, 1]])
+    nx, ny = np.interp(ss, arc, nv[:, 0]), np.interp(ss, arc, nv[:, 1])
+    nn = np.hypot(nx, ny)
+    d = offset(ss)
+    out = np.c_[cx + d * nx / nn, cy + d * ny / nn]
+    at = np.searchsorted(ss, s_k)
+    out[at] = points  # exactly through the apexes
+    # Outside a bend the wall is longer than the centreline: resample to the spacing.
+    arc_w = np.r_[0.0, np.cumsum(np.hypot(*np.diff(out, axis=0).T))]
+    n = max(2, int(np.ceil(arc_w[-1] / spacing)) + 1)
+    sw = np.union1d(np.linspace(0.0, arc_w[-1], n), arc_w[at])
+    return np.c_[np.interp(sw, arc_w, out[:, 0]), np.interp(sw, arc_w, out[:, 1])]
+
+
 def extract_contours(
     q: np.ndarray, robot: RobotModel, cfg: ContourConfig | None = None
 ) -> Contours:
@@ -228,10 +291,19 @@ def extract_contours(
         raise ContourError(
             f"posture has {len(centre_pts)} centreline points, needs {cfg.min_points}"
         )
+    centre = fit_contour(centre_pts, cfg.spacing_m)
+    if cfg.walls == "offset":
+        peaks = offset_contour(centre, f.peak_points, cfg.spacing_m)
+        troughs = offset_contour(centre, f.trough_points, cfg.spacing_m)
+    elif cfg.walls == "spline":
+        peaks = fit_contour(f.peak_points, cfg.spacing_m)
+        troughs = fit_contour(f.trough_points, cfg.spacing_m)
+    else:
+        raise ValueError(f"unknown contour walls {cfg.walls!r}: 'offset' or 'spline'")
     return Contours(
-        peaks=fit_contour(f.peak_points, cfg.spacing_m),
-        troughs=fit_contour(f.trough_points, cfg.spacing_m),
-        centre=fit_contour(centre_pts, cfg.spacing_m),
+        peaks=peaks,
+        troughs=troughs,
+        centre=centre,
         peak_points=f.peak_points,
         trough_points=f.trough_points,
         centre_points=centre_pts,

@@ -112,6 +112,12 @@ class MatchConfig:
     # Model error: the centre of the rotation the contours leave free (a slide along a bend)
     # is known to this much (m); see _with_rotation_centre_error (0: off).
     rotation_centre_sigma_m: float = 0.5
+    # The centreline through the inflection points (the paper's third curve) is only on the
+    # tube's centre in a straight tube: in a bend the inflections sit ~16 mm per 1/m of tube
+    # curvature towards the inside (two 20 m runs, ground truth). Contours that turn more
+    # than this (either pose's centreline, contour_bend) are matched on the two walls only
+    # (inf: always all three curves, as the paper).
+    centre_max_bend_rad: float = math.inf
 
 
 @dataclass
@@ -131,6 +137,8 @@ class Match:
     degenerate: int = 0  # directions (eigenvectors) the contours could not see
     guess: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     innovation_chi2: float = math.nan  # fit vs odometry guess (see gate_against_odometry)
+    odometry_rejected: bool = False  # rejected only because the odometry disagreed
+    cycle_confirmed: bool = False  # taken back: other matches agree with it (a slip)
 
 
 # ------------------------------------------------------------------------ reference version
@@ -571,7 +579,10 @@ def control_point_basis(
 
     A cubic spline is linear in its values for fixed knots, so the spline through the
     identity matrix gives every control point's weight along the curve (the same
-    chord-length knots and end conditions as ``contour.fit_contour``). Returns the arc
+    chord-length knots and end conditions as ``contour.fit_contour``). For the walls of
+    ``contour.offset_contour`` it is the apexes' influence across the wall (the offset is
+    the same kind of spline through them), an approximation that leaves out the
+    centreline's share. Returns the arc
     lengths of a grid along ``polyline`` and the weights there, (G,) and (G, m); None when
     the control points do not reproduce the polyline's ends (e.g. synthetic contours).
     """
@@ -620,9 +631,22 @@ def _curve_basis_cached(
     return basis[0], basis[1], contour_bend(poly)
 
 
-def _control_points(c: Contours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _control_points(c: Contours) -> tuple[np.ndarray, ...]:
     """The control points of ``Contours.curves()``, in the same order."""
-    return c.peak_points, c.trough_points, c.centre_points
+    return (c.peak_points, c.trough_points, c.centre_points)[: len(c.curves())]
+
+
+class _WallContours(Contours):
+    """Contours matched on the two walls only (the centreline left out, see MatchConfig)."""
+
+    def curves(self) -> tuple[np.ndarray, ...]:  # type: ignore[override]
+        return self.peaks, self.troughs
+
+
+def _walls_only(c: Contours) -> Contours:
+    return _WallContours(
+        c.peaks, c.troughs, c.centre, c.peak_points, c.trough_points, c.centre_points
+    )
 
 
 def _model_covariance(
@@ -757,6 +781,10 @@ def match_contours(
     guess = np.asarray(guess, dtype=float).copy()
     if cfg.optimiser not in ("lsq", "nelder-mead"):
         raise ValueError(f"unknown match optimiser {cfg.optimiser!r}: use 'lsq' or 'nelder-mead'")
+    if math.isfinite(cfg.centre_max_bend_rad) and (
+        max(contour_bend(a.centre), contour_bend(b.centre)) > cfg.centre_max_bend_rad
+    ):
+        a, b = _walls_only(a), _walls_only(b)
     # Fig. 7's front/back roles are judged at the guess; if the fit lands where the roles
     # swap (a poor guess), fit again with the swapped roles and keep the better fit.
     b_front = _front_is_b(a, b, guess)
@@ -879,6 +907,7 @@ def gate_against_odometry(
         m.reason = f"contours bend {bend_rad:.2f} rad > {cfg.max_bend_rad:.2f} rad"
     elif m.accepted and not chi2 <= cfg.max_innovation_chi2:
         m.accepted = False
+        m.odometry_rejected = True
         m.reason = f"odometry disagrees: chi2 {chi2:.1f} > {cfg.max_innovation_chi2:.1f}"
     return m
 

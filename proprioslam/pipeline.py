@@ -188,7 +188,46 @@ def match_candidates(
             m = gate_against_odometry(m, odo_cov, cfg.match, bend)
             m.i, m.j = a, b
             matches.append(m)
+    if cfg.graph.cycle_confirmation:
+        confirm_by_cycles(matches, cfg.match.max_innovation_chi2)
     return matches
+
+
+def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
+    """Take back matches the odometry gate rejected when other matches close a triangle with
+    them consistently; returns how many were taken back.
+
+    Why: the gate assumes the odometry is right within its covariance, but a slip (an anchor
+    that slides) breaks that for one step. Then every match across the slip disagrees with
+    the odometry, and they all agree with each other: for stable poses a < b < c with matches
+    (a, b), (b, c) and (a, c) whose fits passed every other check, ``m_ab ⊕ m_bc`` and ``m_ac``
+    are compared under their covariances (chi-square, 3 dof, the gate's bound). On a 20 m run
+    (seed 9) the three matches across a 43 mrad, 80 mm slip fitted to 3-8 mm and 1 mrad of the
+    truth and were all rejected; the optimised map then kept the slip's heading error.
+    """
+    fit_ok = {(m.i, m.j): m for m in matches if m.accepted or m.odometry_rejected}
+    taken = 0
+    for (a, b), m_ab in list(fit_ok.items()):
+        for (b2, c), m_bc in list(fit_ok.items()):
+            m_ac = fit_ok.get((a, c)) if b2 == b else None
+            if m_ac is None:
+                continue
+            trio = (m_ab, m_bc, m_ac)
+            if not any(m.odometry_rejected and not m.accepted for m in trio):
+                continue
+            via, cov_via = compose_with_covariance(m_ab.rel, m_ab.cov, m_bc.rel, m_bc.cov)
+            e = relative(m_ac.rel, via)
+            try:
+                chi2 = float(e @ np.linalg.solve(cov_via + m_ac.cov, e))
+            except np.linalg.LinAlgError:
+                continue
+            if chi2 <= max_chi2:
+                for m in trio:
+                    if not m.accepted:
+                        m.accepted, m.cycle_confirmed = True, True
+                        m.reason = f"ok (odometry disagreed, a match cycle agrees: chi2 {chi2:.1f})"
+                        taken += 1
+    return taken
 
 
 def build_graph(

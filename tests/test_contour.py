@@ -14,6 +14,7 @@ from proprioslam.contour import (
     extract_contours,
     find_sinusoid_features,
     fit_contour,
+    offset_contour,
 )
 from proprioslam.robot import RobotModel, transform_points
 
@@ -84,7 +85,7 @@ def test_contours_follow_the_walls_of_a_curved_tube(u_head):
     assert _dist(transform_points(p.pose, c.troughs), right).max() < 0.025
     assert _dist(transform_points(p.pose, c.centre), centre).max() < 0.03
     spacing = np.hypot(*np.diff(c.peaks, axis=0).T)
-    assert spacing.max() <= 1.1 * ContourConfig().spacing_m  # chord-length parameter
+    assert spacing.max() <= ContourConfig().spacing_m + 1e-9
 
 
 def test_midpoint_centreline_is_exact_in_a_straight_tube():
@@ -114,3 +115,56 @@ def test_fit_contour_passes_through_its_control_points():
     assert np.allclose(curve[0], pts[0]) and np.allclose(curve[-1], pts[-1])
     with pytest.raises(ContourError):
         fit_contour(pts[:1], 0.01)
+
+
+def _arc(radius: float, length: float, step: float, offset: float = 0.0) -> np.ndarray:
+    """Points of a left-turning arc (centre at (0, radius)), moved ``offset`` to its left."""
+    phi = np.arange(0.0, length / radius + 1e-12, step / radius)
+    r = radius - offset
+    return np.c_[r * np.sin(phi), radius - r * np.cos(phi)]
+
+
+def test_offset_contour_follows_a_bend_the_apex_spline_cuts():
+    """Four apexes 1.2 m apart on a wall of a 2 m bend: the centreline's shape carries the
+    wall between them; a spline through the apexes alone is millimetres off."""
+    centre = _arc(2.0, 3.8, 0.02)
+    wall = _arc(2.0, 3.8, 0.001, offset=0.21)  # the inner (left) wall, densely
+    phi = (0.1 + 1.2 * np.arange(4)) / 2.0
+    apexes = np.c_[1.79 * np.sin(phi), 2.0 - 1.79 * np.cos(phi)]
+    off = offset_contour(centre, apexes, 0.02)
+    spline = fit_contour(apexes, 0.02)
+    assert _dist(off, wall).max() < 5e-4
+    assert _dist(spline, wall).max() > 3e-3  # what the offset model removes (~4x here)
+    # Through every apex, tail to head, at the spacing asked for.
+    assert _dist(apexes, off).max() < 1e-12
+    assert np.allclose(off[0], apexes[0]) and np.allclose(off[-1], apexes[-1])
+    assert np.hypot(*np.diff(off, axis=0).T).max() <= 0.02 + 1e-9
+
+
+def test_offset_contour_carries_a_changing_width():
+    """Apexes whose offset from a straight centreline grows linearly (a widening tube):
+    the contour is that line, between the first and the last apex."""
+    centre = np.c_[np.linspace(0.0, 4.0, 201), np.zeros(201)]
+    x = np.array([0.5, 1.4, 2.2, 3.3])
+    apexes = np.c_[x, 0.2 + 0.01 * x]
+    off = offset_contour(centre, apexes, 0.02)
+    assert np.allclose(off[:, 1], 0.2 + 0.01 * off[:, 0], atol=1e-12)
+    assert off[0, 0] == pytest.approx(0.5) and off[-1, 0] == pytest.approx(3.3)
+
+
+def test_offset_contour_refuses_apexes_out_of_order():
+    centre = np.c_[np.linspace(0.0, 4.0, 201), np.zeros(201)]
+    with pytest.raises(ContourError, match="tail to head"):
+        offset_contour(centre, np.array([[0.5, 0.2], [2.0, 0.2], [1.0, 0.2]]), 0.02)
+    with pytest.raises(ContourError):
+        offset_contour(centre, np.array([[0.5, 0.2]]), 0.02)
+
+
+def test_wall_model_spline_is_the_papers_contour():
+    robot = RobotModel()
+    p = snake_in_tube(s_bend(), robot, 9.0)
+    f = find_sinusoid_features(p.q, robot)
+    c = extract_contours(p.q, robot, ContourConfig(walls="spline"))
+    assert np.array_equal(c.peaks, fit_contour(f.peak_points, ContourConfig().spacing_m))
+    with pytest.raises(ValueError, match="walls"):
+        extract_contours(p.q, robot, ContourConfig(walls="bezier"))

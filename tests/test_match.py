@@ -135,9 +135,12 @@ def test_two_stable_poses_in_a_curved_tube(name, seed):
     rel, cov, _, accepted, reason, info = match_contours(a, b, truth + offset, MatchConfig())
     dist, angle = _err(rel, truth)
     assert accepted, reason
-    # Measured over 8 such cases (bench/match.py): median ~4 mm, worst 43 mm and 0.61 deg,
-    # the contour approximation error (splines through 4 apexes ~0.9 m apart).
-    assert dist < 0.05 and angle < 0.75
+    # Measured over 16 such cases (seeds 0-7, both tubes): median 5.3 mm, worst 72 mm and
+    # 1.13 deg with the default offset walls (splines through the apexes: 4.2 mm, 51 mm,
+    # 1.0 deg). These geometric postures put the inflections up to 27 mm off the centreline
+    # in the S-bend's tight turns and the offset walls inherit that; on pybullet runs the
+    # offset walls are the better ones (contour.offset_contour, ContourConfig.walls).
+    assert dist < 0.08 and angle < 1.2
     assert info["degenerate"] == 0
     # The covariance is honest: the error is within its 99% ellipsoid (chi2, 3 dof).
     e = rel - truth

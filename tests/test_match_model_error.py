@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from synthetic_postures import make_tube, snake_in_tube
 
-from proprioslam.contour import extract_contours, find_sinusoid_features
+from proprioslam.contour import ContourConfig, extract_contours, find_sinusoid_features
 from proprioslam.match import (
     MatchConfig,
     _degenerate_directions,
@@ -62,7 +62,7 @@ def _model_cov(tube, u_a: float, u_b: float, cfg: MatchConfig) -> tuple[np.ndarr
 def test_control_point_basis_reproduces_the_contour():
     tube = _arc()
     q = snake_in_tube(tube, ROBOT, 9.0).q
-    c = extract_contours(q, ROBOT)
+    c = extract_contours(q, ROBOT, ContourConfig(walls="spline"))  # the basis is a spline's
     f = find_sinusoid_features(q, ROBOT)
     for pts, curve in ((f.peak_points, c.peaks), (c.centre_points, c.centre)):
         grid, basis = control_point_basis(pts, curve)

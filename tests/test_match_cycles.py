@@ -1,0 +1,50 @@
+"""Match triangles take back matches that the odometry gate rejected across a slip."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from proprioslam.match import Match, MatchConfig, gate_against_odometry
+from proprioslam.pipeline import confirm_by_cycles
+from proprioslam.robot import relative
+
+COV = np.diag([0.003**2, 0.003**2, 0.002**2])
+TRUTH = {0: np.zeros(3), 1: np.array([0.24, 0.01, 0.02]), 2: np.array([0.49, 0.0, 0.05])}
+
+
+def _match(i: int, j: int, slip: np.ndarray, rng: np.random.Generator) -> Match:
+    """A fit near the truth; the guess (odometry) carries ``slip`` if the span crosses 1->2."""
+    rel = relative(TRUTH[i], TRUTH[j])
+    noisy = rel + rng.normal(0.0, 1.0, 3) * np.sqrt(np.diag(COV))
+    guess = rel + (slip if i <= 1 < j else 0.0)
+    m = Match(i, j, noisy, COV.copy(), 0.0, True, "ok", guess=guess)
+    return gate_against_odometry(m, COV.copy(), MatchConfig())
+
+
+def test_matches_across_a_slip_are_taken_back() -> None:
+    rng = np.random.default_rng(0)
+    slip = np.array([-0.08, 0.04, -0.043])  # seed 9's slip between two stable poses
+    ms = [_match(0, 1, slip, rng), _match(1, 2, slip, rng), _match(0, 2, slip, rng)]
+    assert [m.accepted for m in ms] == [True, False, False]
+    assert all(m.odometry_rejected for m in ms[1:])
+    assert confirm_by_cycles(ms, 11.34) == 2
+    assert all(m.accepted for m in ms) and [m.cycle_confirmed for m in ms] == [False, True, True]
+
+
+def test_an_inconsistent_triangle_stays_rejected() -> None:
+    rng = np.random.default_rng(1)
+    slip = np.array([-0.08, 0.04, -0.043])
+    ms = [_match(0, 1, slip, rng), _match(1, 2, slip, rng), _match(0, 2, slip, rng)]
+    ms[2].rel = ms[2].rel + np.array([0.05, 0.0, 0.03])  # one of them slid along the tube
+    assert confirm_by_cycles(ms, 11.34) == 0
+    assert [m.accepted for m in ms] == [True, False, False]
+
+
+def test_a_fit_rejected_for_its_own_reasons_is_not_taken_back() -> None:
+    rng = np.random.default_rng(2)
+    slip = np.array([-0.08, 0.04, -0.043])
+    ms = [_match(0, 1, slip, rng), _match(1, 2, slip, rng), _match(0, 2, slip, rng)]
+    ms[1].odometry_rejected = False  # e.g. its residual was too large
+    ms[1].reason = "residual rms 0.040 m > 0.030 m"
+    assert confirm_by_cycles(ms, 11.34) == 0
+    assert not ms[2].accepted
