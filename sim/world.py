@@ -8,7 +8,9 @@ centreline, the servo targets ramp to the gait's ``t = 0`` shape, then are held 
 Physics choices (validated in ../shared/FACTS.md and by tests/test_sim_physics.py):
 gravity is off because the planar base carries the weight, and the floor's Coulomb friction
 (``TubeConfig.floor_friction``) is applied as an explicit force ``-mu m g v/|v|`` on every
-segment (regularised below 5 mm/s so a still segment is not pushed); link damping is 0 (it
+segment (regularised below 5 mm/s so a still segment is not pushed), computed from the
+velocities at the start of each control tick and held over the tick's physics steps, which
+Bullet runs as substeps of one call (`engine_parameters`); link damping is 0 (it
 made pybullet drift); the snake's lateral friction is 1.0 so the wall's coefficient is the
 product Bullet uses.
 """
@@ -39,14 +41,17 @@ __all__ = [
     "SimConfig",
     "SimResult",
     "anchor_slip",
+    "engine_parameters",
     "import_pybullet",
     "joint_bias",
+    "servo_force",
     "simulate",
     "simulate_tube",
 ]
 
 _G = 9.81
 _V_REG = 0.005  # m/s: below this the floor friction force is proportional to speed
+_END_CHECK_RADIUS = 2.0  # m: the head's projection on the centreline is computed within this
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,33 @@ def sim_metadata(sim: SimConfig, n_joints: int | None = None) -> dict:
     return record
 
 
+def engine_parameters(sim: SimConfig) -> dict:
+    """`setPhysicsEngineParameter` settings: one `stepSimulation` call per control tick.
+
+    Python calls per physics step cost as much as a fifth of the run, so Bullet does the
+    ``steps_per_tick`` physics steps of one tick itself: it divides the tick by the count
+    (exactly ``sim.dt``, checked in `SimConfig`) and holds the servo targets and the applied
+    forces over all substeps (tests/test_sim_stepping.py measures both).
+    """
+    k = sim.steps_per_tick
+    return {
+        "fixedTimeStep": sim.dt * k,
+        "numSubSteps": k,
+        "numSolverIterations": sim.solver_iterations,
+        "deterministicOverlappingPairs": 1,
+    }
+
+
+def servo_force(sim: SimConfig, max_torque: float) -> float:
+    """The ``force`` to give `setJointMotorControl2` for a servo torque cap of ``max_torque``.
+
+    pybullet caps a servo's impulse per substep at ``force`` times its fixed time step, which
+    is the whole tick here (`engine_parameters`); scaling by substep / tick, written this way,
+    makes the cap bit for bit ``max_torque * dt``, as with one call per physics step.
+    """
+    return max_torque * sim.dt / (sim.dt * sim.steps_per_tick)
+
+
 class _World:
     """A built world: pybullet client, tube, snake; freed by `close`."""
 
@@ -185,12 +217,8 @@ class _World:
         self.tube, self.robot, self.sim = tube, robot, sim
         self.client = c = p.connect(p.DIRECT)
         p.resetSimulation(physicsClientId=c)
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=sim.dt,
-            numSolverIterations=sim.solver_iterations,
-            deterministicOverlappingPairs=1,
-            physicsClientId=c,
-        )
+        self.k_step = sim.steps_per_tick
+        p.setPhysicsEngineParameter(**engine_parameters(sim), physicsClientId=c)
         p.setGravity(0, 0, 0, physicsClientId=c)
         snake_path = workdir / "snake.urdf"
         snake_path.write_text(snake_urdf(robot))
@@ -223,6 +251,7 @@ class _World:
         p.changeDynamics(h.body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         self.floor_force = tube.config.floor_friction * segment_mass(robot) * _G
         self.steps = 0
+        self._read_links()
 
     def _lay_along_centreline(self, tail_s: float) -> np.ndarray:
         """Joint angles that put every joint on the centreline; segment chords kept for the base."""
@@ -252,6 +281,7 @@ class _World:
         pos = h.sign * q_next
         vel = h.sign * (q_next - q_now) / period
         kp = sim.servo_gain * sim.dt
+        torque = servo_force(sim, self.robot.max_torque)
         for j, qt, vt in zip(h.joints, pos.tolist(), vel.tolist(), strict=True):
             p.setJointMotorControl2(
                 h.body,
@@ -259,33 +289,54 @@ class _World:
                 p.POSITION_CONTROL,
                 targetPosition=qt,
                 targetVelocity=vt,
-                force=self.robot.max_torque,
+                force=torque,
                 positionGain=kp,
                 velocityGain=1.0,
                 maxVelocity=sim.servo_max_velocity,
                 physicsClientId=c,
             )
 
-    def step(self, n_steps: int) -> None:
+    def _read_links(self) -> None:
+        """Every segment's world pose, centre of mass and planar velocity, in one call."""
+        states = self.p.getLinkStates(  # forward kinematics: else poses lag one step
+            self.snake.body,
+            self.snake.segments,
+            computeLinkVelocity=1,
+            computeForwardKinematics=1,
+            physicsClientId=self.client,
+        )
+        # Per segment: COM position (3), orientation (4), linear velocity (3).
+        flat = np.array([(*st[0], *st[1], *st[6]) for st in states])
+        self._com = flat[:, 0:3]
+        theta = 2.0 * np.arctan2(flat[:, 5], flat[:, 6])
+        self._poses = np.column_stack(
+            [flat[:, 0], flat[:, 1], (theta + np.pi) % (2 * np.pi) - np.pi]
+        )
+        self._vel = flat[:, 7:9]
+
+    def floor_forces(self) -> np.ndarray:
+        """Floor Coulomb friction on every segment, ``-mu m g v/|v|`` (regularised), (n, 2) N."""
+        speed = np.maximum(np.hypot(self._vel[:, 0], self._vel[:, 1]), _V_REG)
+        return -(self.floor_force / speed)[:, None] * self._vel
+
+    def step_tick(self) -> None:
+        """Advance one control tick (``steps_per_tick`` physics steps in one call).
+
+        The floor friction is computed from the velocities at the tick's start and held over
+        the tick: it is 0.001 m g per segment, and a tick is 1/48 s.
+        """
         p, c, h = self.p, self.client, self.snake
-        for _ in range(n_steps):
-            if self.floor_force > 0.0:
-                states = p.getLinkStates(
-                    h.body, h.segments, computeLinkVelocity=1, physicsClientId=c
+        if self.floor_force > 0.0:
+            forces = self.floor_forces()
+            for link, (fx, fy), com in zip(
+                h.segments, forces.tolist(), self._com.tolist(), strict=True
+            ):
+                p.applyExternalForce(
+                    h.body, link, (fx, fy, 0.0), com, p.WORLD_FRAME, physicsClientId=c
                 )
-                for link, st in zip(h.segments, states, strict=True):
-                    vx, vy = st[6][0], st[6][1]
-                    f = self.floor_force / max(math.hypot(vx, vy), _V_REG)
-                    p.applyExternalForce(
-                        h.body,
-                        link,
-                        (-f * vx, -f * vy, 0.0),
-                        st[0],
-                        p.WORLD_FRAME,
-                        physicsClientId=c,
-                    )
-            p.stepSimulation(physicsClientId=c)
-        self.steps += n_steps
+        p.stepSimulation(physicsClientId=c)
+        self.steps += self.k_step
+        self._read_links()
 
     def joint_angles(self) -> np.ndarray:
         """True joint angles in the robot convention (q[j], joint 0 at the head)."""
@@ -295,19 +346,8 @@ class _World:
         return self.snake.sign * np.array([s[0] for s in states])
 
     def segment_poses(self) -> np.ndarray:
-        """World (x, y, theta) of every segment centre, head first."""
-        states = self.p.getLinkStates(  # forward kinematics: else poses lag one step
-            self.snake.body,
-            self.snake.segments,
-            computeForwardKinematics=1,
-            physicsClientId=self.client,
-        )
-        out = np.empty((len(states), 3))
-        for i, st in enumerate(states):
-            (x, y, _), (_, _, qz, qw) = st[0], st[1]
-            out[i] = x, y, 2.0 * math.atan2(qz, qw)
-        out[:, 2] = (out[:, 2] + np.pi) % (2 * np.pi) - np.pi
-        return out
+        """World (x, y, theta) of every segment centre, head first (read after each tick)."""
+        return self._poses.copy()
 
 
 def joint_bias(sim: SimConfig, n_joints: int) -> np.ndarray:
@@ -387,7 +427,6 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
     robot, sim, tube = world.robot, world.sim, world.tube
     n = robot.n_segments
     period = 1.0 / sim.control_rate_hz
-    k_step = sim.steps_per_tick
     sensor = _Sensor(sim, n - 1)
 
     # Start procedure: ramp from straight to the gait's t = 0 shape (smoothstep), then hold.
@@ -401,7 +440,7 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
         w = u * u * (3.0 - 2.0 * u)
         target = (1.0 - w) * q_start + w * shape0
         world.set_targets(prev, target, period)
-        world.step(k_step)
+        world.step_tick()
         prev = target
     start_time = (n_ramp + n_hold) * period
     if on_start is not None:
@@ -413,6 +452,7 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
     head_s0 = float(tube.progress(poses[0, :2])[0])
     cycle_start_s = float(tube.progress(poses[mid, :2])[0])
     cycle_progress: list[float] = []
+    end_xy = tube.centreline[-1]
     n_samples = 0
     reason = "time_limit"
     k = 0
@@ -423,10 +463,13 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
         sample = Sample(t, sensor(q), commanded, mask, poses)
         on_sample(sample)
         n_samples += 1
-        head_s = float(tube.progress(poses[0, :2])[0])
-        if head_s >= tube.arc_length:
-            reason = "reached_end"
-            break
+        # The end check projects the head only near the tube's end: it moves centimetres per
+        # tick inside the tube, so it cannot pass the end while farther than this from it.
+        if math.dist(poses[0, :2], end_xy) < _END_CHECK_RADIUS:
+            head_s = float(tube.progress(poses[0, :2])[0])
+            if head_s >= tube.arc_length:
+                reason = "reached_end"
+                break
         cycle = int(math.floor((t + 1e-9) / cycle_time))
         if cycle > len(cycle_progress):  # a cycle just completed
             s_mid = float(tube.progress(poses[mid, :2])[0])
@@ -444,7 +487,7 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
             break
         target_next, _ = commanded_angles(gait, n, t + period)
         world.set_targets(commanded, target_next, period)
-        world.step(k_step)
+        world.step_tick()
         poses = world.segment_poses()
         k += 1
     head_s = float(tube.progress(poses[0, :2])[0])
