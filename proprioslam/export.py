@@ -135,6 +135,8 @@ def write_occupancy_npz(path: str | Path, grid: OccupancyGrid) -> Path:
 
 
 _TRAJECTORY_COLOURS = {"optimised": "#1f77b4", "raw": "#ff7f0e"}
+_CELL_COLOURS = np.array([[0xB0, 0xB0, 0xB0], [0xFF, 0xFF, 0xFF], [0, 0, 0]], dtype=np.uint8)
+_CONTACT_COLOUR = "#d62728"
 
 
 def write_occupancy_png(
@@ -146,66 +148,199 @@ def write_occupancy_png(
     title: str = "proprioceptive occupancy map",
     dpi: int = 150,
 ) -> Path:
-    """occupancy.png: free (white), contact (black), unknown (grey), trajectories on top."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.colors import ListedColormap
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Patch
+    """occupancy.png: free (white), contact (black), unknown (grey), trajectories on top.
 
-    codes = np.full(grid.grid.shape, 0, dtype=np.int8)  # 0 unknown, 1 free, 2 occupied
-    codes[grid.grid == FREE] = 1
-    codes[grid.grid == OCCUPIED] = 2
-    cmap = ListedColormap(["#b0b0b0", "#ffffff", "#000000"])
+    Drawn with Pillow rather than matplotlib: importing and running matplotlib was ~1.2 s of
+    every `proprioslam map` (a fixed cost, even for a 5 m run), for a picture of one grid, two
+    lines and some dots. The layout is a plot all the same: a 10 inch wide figure at ``dpi``,
+    equal axes in metres with ticks, a title and a legend in the emptiest corner.
+    """
+    from PIL import Image, ImageDraw
+
+    trajs = {
+        name: _check_poses(traj, name=f"trajectory {name}")
+        for name, traj in (trajectories or {}).items()
+    }
+    pts = np.zeros((0, 2)) if contacts is None else np.asarray(contacts, float).reshape(-1, 2)
     x0, x1, y0, y1 = grid.extent()
     aspect = (y1 - y0) / max(x1 - x0, 1e-9)
-    width_in = 10.0
-    height_in = float(np.clip(width_in * aspect, 3.0, 14.0))
-    fig = Figure(figsize=(width_in, height_in))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.imshow(
-        codes,
-        cmap=cmap,
-        vmin=0,
-        vmax=2,
-        origin="lower",
-        extent=(x0, x1, y0, y1),
-        interpolation="nearest",
-    )
-    handles = [
-        Patch(facecolor="#ffffff", edgecolor="k", label="free (self-occupancy)"),
-        Patch(facecolor="#000000", label="contact (occupied)"),
-        Patch(facecolor="#b0b0b0", label="unknown"),
-    ]
+    width_px = max(200, round(10.0 * dpi))
+    height_px = max(150, round(float(np.clip(10.0 * aspect, 3.0, 14.0)) * dpi))
+    pt = dpi / 72.0  # pixels per typographic point
+    f_title, f_tick, f_legend = _font(12 * pt), _font(10 * pt), _font(7 * pt)
+    img = Image.new("RGB", (width_px, height_px), "white")
+    draw = ImageDraw.Draw(img)
+
+    # axes box: room for the title above, tick labels and axis labels left of and below it
+    # about one tick per 1.2 inch of axis (the axes fill ~85 % of the figure)
+    x_ticks = _ticks(x0, x1, max(3, round(0.85 * width_px / (1.2 * dpi))))
+    y_ticks = _ticks(y0, y1, max(3, round(0.85 * height_px / (1.2 * dpi))))
+    tick_len = round(3.5 * pt)
+    label_w = max(draw.textlength(t, font=f_tick) for _, t in y_ticks)
+    text_h = _text_height(draw, f_tick)
+    left = round(label_w + 2.2 * text_h + tick_len + 8 * pt)
+    bottom = round(2.4 * text_h + tick_len + 8 * pt)
+    top = round(_text_height(draw, f_title) + 12 * pt)
+    right = round(10 * pt)
+    avail_w, avail_h = width_px - left - right, height_px - top - bottom
+    k = min(avail_w / max(x1 - x0, 1e-9), avail_h / max(y1 - y0, 1e-9))  # pixels per metre
+    plot_w, plot_h = max(1, round((x1 - x0) * k)), max(1, round((y1 - y0) * k))
+    px0 = left + (avail_w - plot_w) // 2
+    py0 = top + (avail_h - plot_h) // 2
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        return np.column_stack([px0 + (xy[:, 0] - x0) * k, py0 + (y1 - xy[:, 1]) * k])
+
+    codes = np.zeros(grid.grid.shape, dtype=np.intp)  # 0 unknown, 1 free, 2 occupied
+    codes[grid.grid == FREE] = 1
+    codes[grid.grid == OCCUPIED] = 2
+    cells = Image.fromarray(np.ascontiguousarray(_CELL_COLOURS[codes[::-1]]), "RGB")
+    img.paste(cells.resize((plot_w, plot_h), Image.Resampling.NEAREST), (px0, py0))
+
     # raw first and dashed, so the optimised trajectory stays visible where they coincide
-    order = sorted((trajectories or {}).items(), key=lambda kv: kv[0] != "raw")
-    for name, traj in order:
-        traj = _plot_decimated(_check_poses(traj, name=f"trajectory {name}"))
-        (line,) = ax.plot(
-            traj[:, 0],
-            traj[:, 1],
-            lw=1.6 if name == "raw" else 1.0,
-            ls="--" if name == "raw" else "-",
-            label=f"trajectory ({name})",
-            color=_TRAJECTORY_COLOURS.get(name),
+    legend: list[tuple[str, str, str]] = [
+        ("patch", "#ffffff", "free (self-occupancy)"),
+        ("patch", "#000000", "contact (occupied)"),
+        ("patch", "#b0b0b0", "unknown"),
+    ]
+    for name in sorted(trajs, key=lambda n: n != "raw"):
+        colour = _TRAJECTORY_COLOURS.get(name, "#2ca02c")
+        xy = to_px(_plot_decimated(trajs[name])[:, :2])
+        if name == "raw":
+            _dashed_line(draw, xy, colour, max(1, round(1.6 * pt)), 6 * pt, 2.5 * pt)
+        else:
+            draw.line([tuple(p) for p in xy.tolist()], fill=colour, width=max(1, round(pt)))
+        legend.append(("dash" if name == "raw" else "line", colour, f"trajectory ({name})"))
+    if pts.shape[0]:
+        r = max(1.0, 1.1 * pt)
+        for cx, cy in to_px(pts).tolist():
+            draw.ellipse((cx - r, cy - r, cx + r, cy + r), fill=_CONTACT_COLOUR)
+        legend.append(("dot", _CONTACT_COLOUR, "contact points"))
+
+    # frame, ticks and labels (drawn after the data so dots never cover the frame)
+    draw.rectangle((px0 - 1, py0 - 1, px0 + plot_w, py0 + plot_h), outline="black")
+    for value, text in x_ticks:
+        x = px0 + (value - x0) * k
+        draw.line([(x, py0 + plot_h), (x, py0 + plot_h + tick_len)], fill="black")
+        draw.text(
+            (x, py0 + plot_h + tick_len + 2 * pt), text, fill="black", font=f_tick, anchor="mt"
         )
-        handles.append(line)
-    if contacts is not None and len(contacts):
-        c = np.asarray(contacts, float).reshape(-1, 2)
-        handles.append(ax.scatter(c[:, 0], c[:, 1], s=4, c="#d62728", label="contact points"))
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(f"{title} ({grid.resolution:g} m cells)")
-    ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.8)
-    fig.tight_layout()
-    # zlib level 1: ~3x faster than the default 6 for a slightly larger file (a picture)
-    return atomic_write(
-        path,
-        lambda f: fig.savefig(f, format="png", dpi=dpi, pil_kwargs={"compress_level": 1}),
+    for value, text in y_ticks:
+        y = py0 + (y1 - value) * k
+        draw.line([(px0 - tick_len, y), (px0, y)], fill="black")
+        draw.text((px0 - tick_len - 2 * pt, y), text, fill="black", font=f_tick, anchor="rm")
+    draw.text(
+        (px0 + plot_w / 2, height_px - 4 * pt), "x [m]", fill="black", font=f_tick, anchor="md"
     )
+    ylab = Image.new("RGB", (round(draw.textlength("y [m]", font=f_tick)) + 4, text_h + 6), "white")
+    ImageDraw.Draw(ylab).text((2, 1), "y [m]", fill="black", font=f_tick)
+    ylab = ylab.rotate(90, expand=True)
+    ylab_x = max(0, round(px0 - tick_len - label_w - 6 * pt - ylab.width))
+    img.paste(ylab, (ylab_x, round(py0 + plot_h / 2 - ylab.height / 2)))
+    draw.text(
+        (width_px / 2, 6 * pt),
+        f"{title} ({grid.resolution:g} m cells)",
+        fill="black",
+        font=f_title,
+        anchor="mt",
+    )
+    _legend(draw, legend, f_legend, pt, codes[::-1], (px0, py0, plot_w, plot_h))
+    # zlib level 1: ~3x faster than the default 6 for a slightly larger file (a picture)
+    return atomic_write(path, lambda f: img.save(f, format="PNG", compress_level=1))
+
+
+def _font(size_px: float):
+    """Pillow's bundled scalable font at ``size_px`` (its bitmap font if FreeType is absent)."""
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=max(6.0, size_px))
+    except (TypeError, ImportError, OSError):  # an old Pillow or no FreeType
+        return ImageFont.load_default()
+
+
+def _text_height(draw, font) -> int:
+    left, top, right, bottom = draw.textbbox((0, 0), "0.5 [m]", font=font)
+    return int(bottom - top)
+
+
+def _ticks(lo: float, hi: float, target: int = 7) -> list[tuple[float, str]]:
+    """Round tick values (1, 2, 2.5 or 5 times a power of ten) inside [lo, hi], as text
+    with the decimals the step needs (0.0, 2.5, 5.0), like a plotting library's axis."""
+    span = hi - lo
+    if not (math.isfinite(span) and span > 0):
+        return [(lo, f"{lo:g}")]
+    raw = span / target
+    mag = 10.0 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * mag >= raw * (1 - 1e-9))
+    decimals = next(d for d in range(12) if abs(round(step, d) - step) < 1e-9 * step)
+    first = math.ceil(lo / step - 1e-9)
+    values = [i * step for i in range(first, math.floor(hi / step + 1e-9) + 1)]
+    return [(v, f"{0.0 if abs(v) < 1e-12 * step else v:.{decimals}f}") for v in values]
+
+
+def _dashed_line(draw, xy: np.ndarray, colour: str, width: int, dash: float, gap: float) -> None:
+    """A dashed polyline (Pillow draws only solid ones): pieces of ``dash`` pixels of arc
+    length every ``dash + gap`` pixels, cut out of the polyline by interpolation."""
+    if xy.shape[0] < 2:
+        return
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    period = dash + gap
+    for start in np.arange(0.0, s[-1], period):
+        stop = min(start + dash, s[-1])
+        inside = (s > start) & (s < stop)
+        piece_s = np.r_[start, s[inside], stop]
+        piece = np.column_stack([np.interp(piece_s, s, xy[:, 0]), np.interp(piece_s, s, xy[:, 1])])
+        draw.line([tuple(p) for p in piece.tolist()], fill=colour, width=width)
+
+
+def _legend(draw, entries, font, pt: float, codes: np.ndarray, box: tuple) -> None:
+    """The legend in the corner of the axes that covers the fewest mapped cells (what
+    matplotlib's ``loc="best"`` does, judged on the grid rather than on every artist)."""
+    px0, py0, plot_w, plot_h = box
+    line_h = _text_height(draw, font) + 4 * pt
+    swatch = 14 * pt
+    pad = 4 * pt
+    text_w = max(draw.textlength(label, font=font) for _, _, label in entries)
+    w = pad * 3 + swatch + text_w
+    h = pad * 2 + line_h * len(entries)
+    margin = 6 * pt
+    rows, cols = codes.shape
+    best = None
+    for cx, cy in ((0, 0), (1, 0), (0, 1), (1, 1)):  # upper left, upper right, lower ...
+        lx = px0 + margin if cx == 0 else px0 + plot_w - margin - w
+        ly = py0 + margin if cy == 0 else py0 + plot_h - margin - h
+        c0 = int(np.clip((lx - px0) / plot_w * cols, 0, cols))
+        c1 = int(np.clip((lx + w - px0) / plot_w * cols, 0, cols))
+        r0 = int(np.clip((ly - py0) / plot_h * rows, 0, rows))
+        r1 = int(np.clip((ly + h - py0) / plot_h * rows, 0, rows))
+        covered = int(np.count_nonzero(codes[r0:r1, c0:c1]))
+        if best is None or covered < best[0]:
+            best = (covered, lx, ly)
+    _, lx, ly = best
+    draw.rectangle((lx, ly, lx + w, ly + h), fill="#f4f4f4", outline="#cccccc")
+    for i, (kind, colour, label) in enumerate(entries):
+        y = ly + pad + line_h * (i + 0.5)
+        sx = lx + pad
+        if kind == "patch":
+            draw.rectangle(
+                (sx, y - 0.3 * line_h, sx + swatch, y + 0.3 * line_h),
+                fill=colour,
+                outline="black" if colour == "#ffffff" else colour,
+            )
+        elif kind == "dot":
+            r = 1.5 * pt
+            draw.ellipse((sx + swatch / 2 - r, y - r, sx + swatch / 2 + r, y + r), fill=colour)
+        elif kind == "dash":
+            for a in (0.0, 0.55):
+                draw.line(
+                    [(sx + a * swatch, y), (sx + (a + 0.4) * swatch, y)],
+                    fill=colour,
+                    width=max(1, round(1.6 * pt)),
+                )
+        else:
+            draw.line([(sx, y), (sx + swatch, y)], fill=colour, width=max(1, round(pt)))
+        draw.text((sx + swatch + pad, y), label, fill="black", font=font, anchor="lm")
 
 
 def _plot_decimated(traj: np.ndarray, max_points: int = 4000) -> np.ndarray:

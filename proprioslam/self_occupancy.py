@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from numba import njit
 from shapely.geometry.base import BaseGeometry
 
 from proprioslam.robot import RobotModel, relative
@@ -162,18 +163,29 @@ def place_self_occupancy(occ: SelfOccupancy, node_poses: np.ndarray) -> np.ndarr
 def _moved_mask(world_corners: np.ndarray, eps: float) -> np.ndarray:
     """(M, n) bool: keep a footprint unless it sits within ``eps`` of the last kept one."""
     m, n = world_corners.shape[:2]
-    keep = np.ones((m, n), dtype=bool)
     if eps <= 0 or m == 0:
-        return keep
-    flat = world_corners.reshape(m, n, -1)  # (M, n, 8): x, y of the four corners
+        return np.ones((m, n), dtype=bool)
+    flat = np.ascontiguousarray(world_corners, dtype=float).reshape(m, n, 8)  # x, y x 4
+    return _moved_kernel(flat, float(eps) * float(eps))
+
+
+@njit(cache=True)
+def _moved_kernel(flat: np.ndarray, eps2: float) -> np.ndarray:
+    """`_moved_mask`'s loop over observations, compiled (a Python loop was ~25 us each)."""
+    m, n = flat.shape[0], flat.shape[1]
+    keep = np.ones((m, n), dtype=np.bool_)
     last = flat[0].copy()
-    eps2 = eps * eps
     for i in range(1, m):
-        d = flat[i] - last
-        d *= d
-        moved = (d[:, 0::2] + d[:, 1::2]).max(axis=1) >= eps2  # farthest corner moved eps
-        keep[i] = moved
-        last[moved] = flat[i, moved]
+        for j in range(n):
+            far = 0.0  # squared distance of the farthest-moved corner
+            for c in range(4):
+                dx = flat[i, j, 2 * c] - last[j, 2 * c]
+                dy = flat[i, j, 2 * c + 1] - last[j, 2 * c + 1]
+                far = max(far, dx * dx + dy * dy)
+            moved = far >= eps2
+            keep[i, j] = moved
+            if moved:
+                last[j] = flat[i, j]
     return keep
 
 
@@ -201,106 +213,124 @@ def _rectangles(corners: np.ndarray):
     return ctr, e_u / safe_u[:, None], e_v / safe_v[:, None], 0.5 * len_u, 0.5 * len_v, rect
 
 
-def _row_intervals(ctr, u, v, half_u, half_v, y):
-    """x-range where the horizontal lines ``y`` ``(F, R)`` cross the rectangles (centre
-    ``ctr``, unit axes ``u``, ``v``, half-extents ``half_u``, ``half_v``, all per footprint):
-    ``(xmin, xmax)``, each (F, R), with xmin > xmax where a line misses its rectangle.
+@njit(cache=True)
+def _line_interval(cx, cy, ux, uy, vx, vy, half_u, half_v, y):
+    """x-range where the horizontal line ``y`` crosses one rectangle (centre ``cx, cy``, unit
+    axes ``u``, ``v``, half-extents): ``(xmin, xmax)``, xmin > xmax where it misses.
 
     On a line, ``|(p - c) . u| <= half_u`` is an interval of x (or all or nothing when u is
     vertical), and so is the v condition: the crossing is their intersection.
     """
-    dy = y - ctr[:, 1, None]
-    xmin = np.full(y.shape, -np.inf)
-    xmax = np.full(y.shape, np.inf)
-    for ax, half in ((u, half_u), (v, half_v)):
-        ax_x, ax_y, hh = ax[:, 0, None], ax[:, 1, None], half[:, None]
+    if half_u <= 0.0 or half_v <= 0.0:
+        return np.inf, -np.inf
+    dy = y - cy
+    xmin, xmax = -np.inf, np.inf
+    for k in range(2):
+        ax_x, ax_y, hh = (ux, uy, half_u) if k == 0 else (vx, vy, half_v)
         level = dy * ax_y
-        steep = np.abs(ax_x) < 1e-12
-        safe = np.where(steep, 1.0, ax_x)
-        e0, e1 = (-hh - level) / safe, (hh - level) / safe
-        lo_x, hi_x = np.minimum(e0, e1), np.maximum(e0, e1)
-        miss = steep & (np.abs(level) > hh)
-        lo_x = np.where(steep, np.where(miss, np.inf, -np.inf), lo_x)
-        hi_x = np.where(steep, np.where(miss, -np.inf, np.inf), hi_x)
-        xmin, xmax = np.maximum(xmin, lo_x), np.minimum(xmax, hi_x)
-    xmin, xmax = xmin + ctr[:, 0, None], xmax + ctr[:, 0, None]
-    empty = (half_u <= 0) | (half_v <= 0)
-    xmin[empty], xmax[empty] = np.inf, -np.inf
-    return xmin, xmax
+        if abs(ax_x) < 1e-12:  # the axis is vertical: the line is all in or all out
+            if abs(level) > hh:
+                return np.inf, -np.inf
+            continue
+        e0, e1 = (-hh - level) / ax_x, (hh - level) / ax_x
+        xmin = max(xmin, min(e0, e1))
+        xmax = min(xmax, max(e0, e1))
+    return xmin + cx, xmax + cx
 
 
-def _interior_cells(corners: np.ndarray, cell: float, chunk: int = 4096):
+@njit(cache=True)
+def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny):
+    """The two scanline passes of `_interior_cells` (compiled: one loop over footprints and
+    their rows of cells, instead of (footprints x rows) temporaries and a dense difference
+    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool)``."""
+    n = ctr.shape[0]
+    h = 0.5 * cell
+    margin = 1e-9
+    covered = np.zeros((ny, nx), dtype=np.bool_)
+    for f in range(n):
+        if not rect[f]:
+            continue
+        su = h * (abs(u[f, 0]) + abs(u[f, 1]))  # half-extent of a cell along u
+        sv = h * (abs(v[f, 0]) + abs(v[f, 1]))
+        inner_u, inner_v = a[f] - su - margin, b[f] - sv - margin
+        if inner_u <= 0.0 or inner_v <= 0.0:
+            continue
+        r0 = max(0, int(np.floor((box_lo[f, 1] - lo[1]) / cell)) - 1)
+        r1 = min(ny - 1, int(np.floor((box_hi[f, 1] - lo[1]) / cell)) + 1)
+        for r in range(r0, r1 + 1):
+            y = lo[1] + (r + 0.5) * cell
+            xmin, xmax = _line_interval(
+                ctr[f, 0], ctr[f, 1], u[f, 0], u[f, 1], v[f, 0], v[f, 1], inner_u, inner_v, y
+            )
+            if not xmin <= xmax:
+                continue
+            c0 = max(0.0, np.ceil((xmin + margin - lo[0]) / cell - 0.5))
+            c1 = min(nx - 1.0, np.floor((xmax - margin - lo[0]) / cell - 0.5))
+            for c in range(int(c0), int(c1) + 1):
+                covered[r, c] = True
+    prefix = np.zeros((ny, nx + 1), dtype=np.int32)
+    for r in range(ny):
+        acc = 0
+        for c in range(nx):
+            acc += covered[r, c]
+            prefix[r, c + 1] = acc
+    redundant = np.zeros(n, dtype=np.bool_)
+    for f in range(n):
+        if not rect[f]:
+            continue
+        su = h * (abs(u[f, 0]) + abs(u[f, 1]))
+        sv = h * (abs(v[f, 0]) + abs(v[f, 1]))
+        outer_u, outer_v = a[f] + su + margin, b[f] + sv + margin
+        # every row whose cells the footprint's box (grown by half a cell) can reach
+        y_lo, y_hi = box_lo[f, 1] - h - margin, box_hi[f, 1] + h + margin
+        r0 = max(0, int(np.ceil((y_lo - lo[1]) / cell - 0.5)))
+        r1 = int(np.floor((y_hi - lo[1]) / cell - 0.5))
+        if r1 >= ny:  # reaches past the grid: cannot be proven inside
+            continue
+        inside = True
+        for r in range(r0, r1 + 1):
+            y = lo[1] + (r + 0.5) * cell
+            xmin, xmax = _line_interval(
+                ctr[f, 0], ctr[f, 1], u[f, 0], u[f, 1], v[f, 0], v[f, 1], outer_u, outer_v, y
+            )
+            xmin = max(xmin, box_lo[f, 0] - h - margin)
+            xmax = min(xmax, box_hi[f, 0] + h + margin)
+            c0 = np.ceil((xmin - margin - lo[0]) / cell - 0.5)
+            c1 = np.floor((xmax + margin - lo[0]) / cell - 0.5)
+            if not c0 <= c1:
+                continue
+            c0 = max(c0, 0.0)
+            c1 = min(c1, nx - 1.0)
+            if c0 > c1:
+                continue
+            i0, i1 = int(c0), int(c1)
+            if prefix[r, i1 + 1] - prefix[r, i0] != i1 - i0 + 1:
+                inside = False
+                break
+        redundant[f] = inside
+    return covered, redundant
+
+
+def _interior_cells(corners: np.ndarray, cell: float):
     """Cells lying wholly inside at least one footprint, and the footprints lying wholly in
     such cells.
 
     Returns ``(covered (H, W) bool, origin (2,), redundant (F,) bool)``. A cell lies inside a
     rectangle when its centre lies in the rectangle shrunk by the cell's half-extents along
     the rectangle's axes; a footprint is redundant when every cell whose centre lies in the
-    rectangle grown by those half-extents (a superset of the cells it touches, by separating
-    axes) is covered. Covered cells lie inside the union and a redundant footprint lies in
-    covered cells, so union(footprints) = union(covered cells, other footprints), exactly.
-    Both tests run row by row of cells (scanlines), so the cost grows with the footprints'
-    extent in cells, not its square.
+    rectangle grown by those half-extents and in its bounding box grown by half a cell (the
+    cells it can touch, by separating axes) is covered. Covered cells lie inside the union and
+    a redundant footprint lies in covered cells, so union(footprints) = union(covered cells,
+    other footprints), exactly. Both tests run row by row of cells (scanlines), so the cost
+    grows with the footprints' extent in cells, not its square.
     """
     ctr, u, v, a, b, rect = _rectangles(corners)
-    h = 0.5 * cell
-    su = h * np.abs(u).sum(axis=1)  # half-extent of a cell along u
-    sv = h * np.abs(v).sum(axis=1)
-    margin = 1e-9
     lo = corners.min(axis=(0, 1)) - 2.0 * cell
     nx, ny = (np.floor((corners.max(axis=(0, 1)) - lo) / cell).astype(np.int64) + 3).tolist()
-    row0 = np.floor((corners[:, :, 1].min(axis=1) - lo[1]) / cell).astype(np.int64) - 1
-    n_rows = int(np.ceil(np.ptp(corners[:, :, 1], axis=1).max() / cell)) + 3
-    top = np.floor((corners[:, :, 1].max(axis=1) - lo[1]) / cell)
-    inner_u = np.where(rect, a - su - margin, -1.0)
-    inner_v = np.where(rect, b - sv - margin, -1.0)
-
     box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
-
-    def columns(sl: slice, half_u, half_v, grow, touch=False):
-        """Rows (f, R) of footprints ``sl`` and the column range of cell centres in them.
-
-        ``touch``: also the separating axes x and y of the cells (the footprint's box grown
-        by half a cell), which makes the touch test exact rather than a superset.
-        """
-        rows = row0[sl, None] + np.arange(n_rows)[None, :]
-        y = lo[1] + (rows + 0.5) * cell
-        xmin, xmax = _row_intervals(ctr[sl], u[sl], v[sl], half_u[sl], half_v[sl], y)
-        ok = rows < ny
-        if touch:
-            xmin = np.maximum(xmin, box_lo[sl, 0, None] - h - margin)
-            xmax = np.minimum(xmax, box_hi[sl, 0, None] + h + margin)
-            ok &= (y >= box_lo[sl, 1, None] - h - margin) & (y <= box_hi[sl, 1, None] + h + margin)
-        c0 = np.ceil((xmin - grow - lo[0]) / cell - 0.5)
-        c1 = np.floor((xmax + grow - lo[0]) / cell - 0.5)
-        ok &= c0 <= c1
-        c0 = np.clip(np.where(ok, c0, 0), 0, nx - 1).astype(np.int64)
-        c1 = np.clip(np.where(ok, c1, -1), -1, nx - 1).astype(np.int64)
-        return rows, c0, c1, ok & (c0 <= c1)
-
-    # chunks of footprints bound the memory of the (footprints x rows) temporaries
-    chunks = [slice(i, i + chunk) for i in range(0, corners.shape[0], chunk)]
-    size = ny * (nx + 1)
-    delta = np.zeros(size, dtype=np.int64)
-    for sl in chunks:
-        rows, c0, c1, ok = columns(sl, inner_u, inner_v, -margin)
-        r_ok = rows[ok]
-        delta += np.bincount(r_ok * (nx + 1) + c0[ok], minlength=size)
-        delta -= np.bincount(r_ok * (nx + 1) + c1[ok] + 1, minlength=size)
-    covered = np.cumsum(delta.reshape(ny, nx + 1), axis=1)[:, :nx] > 0
-    del delta
-    prefix = np.zeros((ny, nx + 1), dtype=np.int32)
-    np.cumsum(covered, axis=1, out=prefix[:, 1:])
-    redundant = np.zeros(corners.shape[0], dtype=bool)
-    outer_u, outer_v = a + su + margin, b + sv + margin
-    for sl in chunks:
-        rows, t0, t1, t_ok = columns(sl, outer_u, outer_v, margin, touch=True)
-        rr = np.where(t_ok, rows, 0)
-        n_cov = prefix[rr, t1 + 1] - prefix[rr, t0]
-        redundant[sl] = np.where(t_ok, n_cov == t1 - t0 + 1, True).all(axis=1)
-        # a footprint that reaches past the window of rows cannot be proven inside
-        redundant[sl] &= rows[:, -1] >= top[sl]
-    redundant &= rect
+    covered, redundant = _scan_cells(
+        ctr, u, v, a, b, rect, box_lo, box_hi, lo, float(cell), int(nx), int(ny)
+    )
     return covered, lo, redundant
 
 

@@ -12,6 +12,7 @@ from proprioslam.robot import compose, footprint_corners
 from proprioslam.self_occupancy import (
     SelfOccupancyConfig,
     _interior_cells,
+    _moved_mask,
     collect_self_occupancy,
     fill_small_holes,
     free_space,
@@ -182,3 +183,31 @@ def test_fast_union_of_a_map_spread_over_kilometres_stays_small_and_exact():
     far = np.concatenate([corners, corners + [5000.0, 3000.0]])
     plain = shapely.union_all(shapely.polygons(far))
     assert union_footprints(far).symmetric_difference(plain).area < 1e-8
+
+
+def _moved_mask_reference(world_corners: np.ndarray, eps: float) -> np.ndarray:
+    """The dedup rule written plainly: keep a footprint when its farthest corner moved at
+    least ``eps`` since the last kept footprint of the same segment."""
+    m, n = world_corners.shape[:2]
+    keep = np.ones((m, n), dtype=bool)
+    last = world_corners[0].copy()
+    for i in range(1, m):
+        for j in range(n):
+            far = np.linalg.norm(world_corners[i, j] - last[j], axis=1).max()
+            keep[i, j] = far >= eps
+            if keep[i, j]:
+                last[j] = world_corners[i, j]
+    return keep
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_compiled_dedup_equals_the_plain_rule(seed):
+    rng = np.random.default_rng(seed)
+    # segments that creep by ~1 mm steps (anchored) or jump by cm (moving), mixed
+    steps = rng.choice([0.0005, 0.001, 0.02], size=(60, 7, 1, 1)) * rng.normal(size=(60, 7, 1, 2))
+    base = footprint_corners(np.zeros((7, 3)), ROBOT.segment_length, ROBOT.segment_width)
+    corners = base[None] + np.cumsum(steps, axis=0)
+    keep = _moved_mask(corners, 0.002)
+    assert np.array_equal(keep, _moved_mask_reference(corners, 0.002))
+    assert 0.1 < keep.mean() < 0.9  # both branches are exercised
+    assert _moved_mask(corners, 0.0).all()
