@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,9 +61,21 @@ def write_tum(path: str | Path, t: np.ndarray, poses: np.ndarray) -> Path:
     half = 0.5 * poses[:, 2]
     # z, qx, qy are zero: written as constants ("0.0"), one %-format per line (fast)
     fmt = "%.9f %.9f %.9f 0.0 0.0 0.0 %.9f %.9f\n"
-    rows = np.column_stack([t, poses[:, 0], poses[:, 1], np.sin(half), np.cos(half)]).tolist()
-    lines = "".join([fmt % tuple(r) for r in rows])
+    table = np.column_stack([t, poses[:, 0], poses[:, 1], np.sin(half), np.cos(half)])
+    lines = _format_rows(fmt, table)
     return atomic_write(path, lambda f: f.write(lines.encode()))
+
+
+def _format_rows(fmt: str, table: np.ndarray, sep: str = "") -> str:
+    """``sep.join(fmt % row for row in table)`` as one %-format of a repeated template.
+
+    Why: the outputs hold ~15k-row tables; one C-level format of the whole table is ~3x
+    faster than formatting row by row in Python, and gives the same characters.
+    """
+    table = np.asarray(table, dtype=float)
+    if table.shape[0] == 0:
+        return ""
+    return (sep.join([fmt] * table.shape[0])) % tuple(table.ravel().tolist())
 
 
 # ----------------------------------------------------------------------------- layers
@@ -77,46 +90,80 @@ class MapLayers:
     contours: dict[str, list[np.ndarray]] = field(default_factory=dict)  # kind -> polylines
 
 
-def _feature(geom: BaseGeometry, **props: Any) -> dict:
-    return _feature_dict(mapping(geom), **props)
+def _coords_json(xy: np.ndarray) -> str:
+    """GeoJSON coordinates ``[[x,y],...]`` of an (N, 2) array, to 1e-6 m, as JSON text.
+
+    Why: json.dumps of ~60k rounded floats was most of map.geojson's time; one %-format of
+    the table with the trailing zeros dropped (``1.500000`` -> ``1.5``, ``2.000000``
+    -> ``2``) give the same numbers. Non-finite values take the json path (its NaN spelling).
+    """
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(xy)):
+        return json.dumps(np.round(xy, 6).tolist(), separators=(",", ":"))
+    text = _format_rows("[%.6f,%.6f]", xy, ",")
+    # every number has exactly six decimals, so six passes strip all trailing zeros and the
+    # decimal point stops them from eating into the integer part (str.replace is ~4x faster
+    # than a regex here)
+    for _ in range(6):
+        text = text.replace("0,", ",").replace("0]", "]")
+    text = text.replace(".,", ",").replace(".]", "]").replace("-0,", "0,").replace("-0]", "0]")
+    return "[" + text + "]"
 
 
-def _feature_dict(geom: dict, **props: Any) -> dict:
-    return {"type": "Feature", "geometry": geom, "properties": props}
+def _feature_text(geom_type: str, coords: str, **props: Any) -> str:
+    geom = f'{{"type":"{geom_type}","coordinates":{coords}}}'
+    return _feature_json(geom, props)
 
 
-def geojson_features(layers: Sequence[MapLayers]) -> list[dict]:
-    """The features of map.geojson, each with ``layer`` and ``estimate`` properties."""
+def _feature_json(geom: str, props: dict) -> str:
+    return (
+        f'{{"type":"Feature","geometry":{geom},'
+        f'"properties":{json.dumps(props, separators=(",", ":"))}}}'
+    )
+
+
+def _feature_texts(layers: Sequence[MapLayers]) -> list[str]:
+    """Each feature of map.geojson as compact JSON text (see `geojson_features`)."""
     feats = []
     for lay in layers:
         common = {"estimate": lay.estimate, "frame": FRAME_NOTE}
         if lay.free_space is not None and not lay.free_space.is_empty:
             fs = shapely.set_precision(lay.free_space, 1e-6)
-            feats.append(_feature(fs, layer="free_space", area_m2=float(fs.area), **common))
-        # points and lines as GeoJSON dicts straight from numpy (what shapely's mapping()
+            geom = json.dumps(mapping(fs), separators=(",", ":"))
+            props = {"layer": "free_space", "area_m2": float(fs.area), **common}
+            feats.append(_feature_json(geom, props))
+        # points and lines as GeoJSON text straight from numpy (what shapely's mapping()
         # gives, without building and iterating ~40k coordinate tuples)
         pts = np.asarray(lay.contacts, float).reshape(-1, 2)
         if pts.shape[0]:
-            geom = {"type": "MultiPoint", "coordinates": np.round(pts, 6).tolist()}
-            feats.append(_feature_dict(geom, layer="contacts", n=len(pts), **common))
+            feats.append(
+                _feature_text(
+                    "MultiPoint", _coords_json(pts), layer="contacts", n=len(pts), **common
+                )
+            )
         for kind, lines in lay.contours.items():
-            parts = [
-                np.round(np.asarray(p, float)[:, :2], 6).tolist() for p in lines if len(p) >= 2
-            ]
+            parts = [_coords_json(np.asarray(p, float)[:, :2]) for p in lines if len(p) >= 2]
             if parts:
-                geom = {"type": "MultiLineString", "coordinates": parts}
-                feats.append(_feature_dict(geom, layer="contours", kind=kind, **common))
+                coords = "[" + ",".join(parts) + "]"
+                feats.append(
+                    _feature_text("MultiLineString", coords, layer="contours", kind=kind, **common)
+                )
         traj = np.asarray(lay.trajectory, float).reshape(-1, 3)
         if traj.shape[0] >= 2:
-            geom = {"type": "LineString", "coordinates": np.round(traj[:, :2], 6).tolist()}
-            feats.append(_feature_dict(geom, layer="trajectory", **common))
+            coords = _coords_json(traj[:, :2])
+            feats.append(_feature_text("LineString", coords, layer="trajectory", **common))
     return feats
+
+
+def geojson_features(layers: Sequence[MapLayers]) -> list[dict]:
+    """The features of map.geojson, each with ``layer`` and ``estimate`` properties."""
+    return [json.loads(text) for text in _feature_texts(layers)]
 
 
 def write_geojson(path: str | Path, layers: Sequence[MapLayers]) -> Path:
     """map.geojson: free space, contacts, wall contours and trajectory, per estimate."""
-    doc = {"type": "FeatureCollection", "features": geojson_features(layers)}
-    data = json.dumps(doc, separators=(",", ":")).encode()
+    text = '{"type":"FeatureCollection","features":[' + ",".join(_feature_texts(layers)) + "]}"
+    data = text.encode()
     return atomic_write(path, lambda f: f.write(data))
 
 
@@ -531,12 +578,11 @@ def _pose_json(poses: np.ndarray) -> list[str]:
     shortest float repr) was most of map.mcap's time."""
     if not np.all(np.isfinite(poses)):  # NaN / inf: let json spell them
         return [json.dumps(_pose_msg(p), separators=(",", ":")) for p in poses]
-    xs, ys = poses[:, 0].tolist(), poses[:, 1].tolist()
-    halves = (0.5 * poses[:, 2]).tolist()
-    return [
-        _POSE_JSON % (x, y, math.sin(h), math.cos(h))
-        for x, y, h in zip(xs, ys, halves, strict=True)
-    ]
+    half = 0.5 * poses[:, 2]
+    table = np.column_stack([poses[:, 0], poses[:, 1], np.sin(half), np.cos(half)])
+    if table.shape[0] == 0:
+        return []
+    return _format_rows(_POSE_JSON, table, "\n").split("\n")
 
 
 def _stamp_json(t: float) -> str:
@@ -574,6 +620,43 @@ def grid_message(grid: OccupancyGrid, stamp: dict) -> dict:
         "fields": [{"name": "occupancy", "offset": 0, "type": 2}],  # INT8
         "data": base64.b64encode(data).decode("ascii"),
     }
+
+
+_SPHERE_JSON = (
+    '{"pose":{"position":{"x":%.6f,"y":%.6f,"z":0.0},'
+    '"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},'
+    '"size":{"x":0.03,"y":0.03,"z":0.03},"color":{"r":0.84,"g":0.15,"b":0.16,"a":1.0}}'
+)
+_POINT_JSON = '{"x":%.6f,"y":%.6f,"z":0.0}'
+
+
+def _spheres_json(pts: np.ndarray) -> str:
+    """The contact spheres of /map/contacts as a JSON list (positions to 1e-6 m)."""
+    if not np.all(np.isfinite(pts)):
+        items = [
+            {
+                "pose": _pose_msg(np.array([p[0], p[1], 0.0])),
+                "size": {"x": 0.03, "y": 0.03, "z": 0.03},
+                "color": {"r": 0.84, "g": 0.15, "b": 0.16, "a": 1.0},
+            }
+            for p in pts
+        ]
+        return json.dumps(items, separators=(",", ":"))
+    return "[" + _format_rows(_SPHERE_JSON, pts[:, :2], ",") + "]"
+
+
+def _points_json(line: np.ndarray) -> str:
+    """A polyline's foxglove.Point3 list as JSON (to 1e-6 m)."""
+    xy = line[:, :2]
+    if not np.all(np.isfinite(xy)):
+        return json.dumps([{"x": x, "y": y, "z": 0.0} for x, y in xy.tolist()])
+    return "[" + _format_rows(_POINT_JSON, xy, ",") + "]"
+
+
+def _with_raw(msg: dict, raw: dict[str, str]) -> str:
+    """``msg`` as compact JSON with each placeholder string replaced by its JSON text."""
+    out = json.dumps(msg, separators=(",", ":"))
+    return re.sub(r'"@@raw\d+@@"', lambda m: raw[m.group(0)[1:-1]], out)
 
 
 def write_map_mcap(
@@ -633,16 +716,20 @@ def write_map_mcap(
                     put(ch_pose, msg, max(0, int(round(ti * 1e9))))
         put(channel(MAP_TOPICS["grid"], SCHEMA_GRID), grid_message(grid, stamp0), log0)
         pts = np.asarray(contacts, float).reshape(-1, 2)
-        spheres = [
-            {
-                "pose": _pose_msg(np.array([p[0], p[1], 0.0])),
-                "size": {"x": 0.03, "y": 0.03, "z": 0.03},
-                "color": {"r": 0.84, "g": 0.15, "b": 0.16, "a": 1.0},
-            }
-            for p in pts
-        ]
-        scene = {"deletions": [], "entities": [_entity(stamp0, "contacts", spheres=spheres)]}
-        put(channel(MAP_TOPICS["contacts"], SCHEMA_SCENE_UPDATE), scene, log0)
+        # the long lists (a sphere per contact, a point per contour vertex) go in as text
+        # formatted from the arrays; json.dumps of ~10k small dicts was a third of map.mcap
+        raw: dict[str, str] = {}
+
+        def text(value: str) -> str:
+            key = f"@@raw{len(raw)}@@"
+            raw[key] = value
+            return key
+
+        scene = {
+            "deletions": [],
+            "entities": [_entity(stamp0, "contacts", spheres=text(_spheres_json(pts)))],
+        }
+        put(channel(MAP_TOPICS["contacts"], SCHEMA_SCENE_UPDATE), _with_raw(scene, raw), log0)
         colours = [(0.12, 0.47, 0.71), (0.17, 0.63, 0.17), (0.58, 0.4, 0.74), (0.5, 0.5, 0.5)]
         entities = []
         for i, (kind, lines) in enumerate(contours.items()):
@@ -653,9 +740,7 @@ def write_map_mcap(
                     "pose": _IDENTITY,
                     "thickness": 0.01,
                     "scale_invariant": False,
-                    "points": [
-                        {"x": x, "y": y, "z": 0.0} for x, y in np.asarray(line, float).tolist()
-                    ],
+                    "points": text(_points_json(np.asarray(line, float))),
                     "color": {"r": r, "g": g, "b": b, "a": 1.0},
                     "colors": [],
                     "indices": [],
@@ -664,7 +749,7 @@ def write_map_mcap(
                 if len(line) >= 2
             ]
             entities.append(_entity(stamp0, f"contours_{kind}", lines=prims))
-        scene = {"deletions": [], "entities": entities}
+        scene = _with_raw({"deletions": [], "entities": entities}, raw)
         put(channel(MAP_TOPICS["contours"], SCHEMA_SCENE_UPDATE), scene, log0)
         w.finish()
 
