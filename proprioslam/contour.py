@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from proprioslam.robot import RobotModel
 
@@ -32,6 +31,7 @@ __all__ = [
     "ContourConfig",
     "ContourError",
     "Contours",
+    "CubicSpline",
     "SinusoidFeatures",
     "extract_contours",
     "find_sinusoid_features",
@@ -91,6 +91,79 @@ class SinusoidFeatures:
     peak_index: np.ndarray  # (P,) fractional joint index of each apex
     trough_index: np.ndarray
     inflection_index: np.ndarray
+
+
+class CubicSpline:
+    """Interpolating cubic spline with natural or not-a-knot ends (numpy only).
+
+    Why not scipy's: importing scipy.interpolate costs ~0.5 s of every `proprioslam map`
+    start, for splines through a few dozen points. Same construction as
+    ``scipy.interpolate.CubicSpline(x, y, bc_type=bc_type)`` (first derivatives from the
+    continuity of the second, the same end conditions, the same piecewise cubics and
+    extrapolation by the end pieces); values agree to ~1e-12 (tests compare the two).
+    ``y`` is ``(n, ...)``: every trailing column is its own spline over the same knots.
+    """
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, bc_type: str = "not-a-knot") -> None:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        n = x.shape[0]
+        if x.ndim != 1 or y.shape[0] != n or n < 2:
+            raise ValueError(f"spline needs x (n,) and y (n, ...) with n >= 2, got {y.shape}")
+        h = np.diff(x)
+        if not np.all(h > 0):
+            raise ValueError("spline knots must increase strictly")
+        if bc_type not in ("natural", "not-a-knot"):
+            raise ValueError(f"unknown spline end condition {bc_type!r}")
+        flat = y.reshape(n, -1)
+        delta = np.diff(flat, axis=0) / h[:, None]
+        if n == 2 or (n == 3 and bc_type == "not-a-knot"):
+            slopes = self._low_order_slopes(x, h, delta, n)
+        else:
+            a = np.zeros((n, n))
+            b = np.empty((n, flat.shape[1]))
+            i = np.arange(1, n - 1)
+            a[i, i - 1] = h[1:]
+            a[i, i] = 2.0 * (h[:-1] + h[1:])
+            a[i, i + 1] = h[:-1]
+            b[1:-1] = 3.0 * (h[1:, None] * delta[:-1] + h[:-1, None] * delta[1:])
+            if bc_type == "natural":  # second derivative zero at both ends
+                a[0, :2] = 2.0, 1.0
+                b[0] = 3.0 * delta[0]
+                a[-1, -2:] = 1.0, 2.0
+                b[-1] = 3.0 * delta[-1]
+            else:  # third derivative continuous at the second and last-but-one knots
+                d0 = h[0] + h[1]
+                a[0, :2] = h[1], d0
+                b[0] = ((h[0] + 2.0 * d0) * h[1] * delta[0] + h[0] ** 2 * delta[1]) / d0
+                d1 = h[-1] + h[-2]
+                a[-1, -2:] = d1, h[-2]
+                b[-1] = (h[-1] ** 2 * delta[-2] + (2.0 * d1 + h[-1]) * h[-2] * delta[-1]) / d1
+            slopes = np.linalg.solve(a, b)
+        t = (slopes[:-1] + slopes[1:] - 2.0 * delta) / h[:, None]
+        self.x = x
+        self._shape = y.shape[1:]
+        # piece i on [x_i, x_i+1]: c0 + c1 d + c2 d^2 + c3 d^3 with d = x - x_i
+        self._c = np.stack(
+            [t / h[:, None], (delta - slopes[:-1]) / h[:, None] - t, slopes[:-1], flat[:-1]]
+        )
+
+    @staticmethod
+    def _low_order_slopes(x, h, delta, n):
+        """Two knots: the straight line; three with not-a-knot: the parabola through them."""
+        if n == 2:
+            return np.vstack([delta, delta])
+        c = (delta[1] - delta[0]) / (x[2] - x[0])  # leading coefficient of the parabola
+        s0 = delta[0] - c * h[0]
+        return np.vstack([s0, s0 + 2.0 * c * h[0], s0 + 2.0 * c * (h[0] + h[1])])
+
+    def __call__(self, xi: np.ndarray | float) -> np.ndarray:
+        xi = np.asarray(xi, dtype=float)
+        k = np.clip(np.searchsorted(self.x, xi.ravel(), side="right") - 1, 0, self.x.size - 2)
+        d = (xi.ravel() - self.x[k])[:, None]
+        c3, c2, c1, c0 = self._c[:, k]
+        out = ((c3 * d + c2) * d + c1) * d + c0
+        return out.reshape(xi.shape + self._shape)
 
 
 def _bent_runs(q: np.ndarray, dead_band: float, min_run: int) -> list[tuple[int, int, int]]:
