@@ -7,6 +7,9 @@
     .venv/bin/python bench/sim_physics.py blocky --seeds 0 1 2  # piecewise-straight walls
     .venv/bin/python bench/sim_physics.py zigzag --seeds 0 1    # corners, constant width
 
+``--dt`` and ``--solver-iterations`` override the defaults to compare settings; such results are
+kept under their own key (e.g. ``frictionless@solver_iterations=10``).
+
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
 the command line, the configs and the machine, so every number says where it came from. Run
 one at a time: each is one heavy process.
@@ -37,6 +40,20 @@ OUT = Path(__file__).resolve().parent / "results" / "sim_physics.json"
 ROBOT = RobotModel()
 GAIT = GaitConfig()
 CYCLE = GAIT.cycle_time(ROBOT.n_segments)
+
+
+SIM_OVERRIDES: dict = {}  # --dt / --solver-iterations: settings compared with the defaults
+
+
+def _sim(**kwargs) -> SimConfig:
+    """The run's `SimConfig`: the defaults, the command line's overrides, then ``kwargs``."""
+    return SimConfig(**{**SIM_OVERRIDES, **kwargs})
+
+
+def _section(name: str) -> str:
+    """Results key: the section, tagged with any overridden settings (defaults stay apart)."""
+    tags = [f"{k}={v:.6g}" for k, v in sorted(SIM_OVERRIDES.items())]
+    return "@".join([name, *tags])
 
 
 def _stats(values) -> dict:
@@ -76,7 +93,7 @@ def _centred_tail(length: float) -> float:
 
 def progress(args) -> dict:
     """Progress per cycle in straight tubes of three widths and inside R = 3 m / 1.5 m arcs."""
-    sim = SimConfig(max_time=args.cycles * CYCLE)
+    sim = _sim(max_time=args.cycles * CYCLE)
     rows = {}
     for name, radius, width in [
         ("straight_W0.40", math.inf, 0.40),
@@ -94,7 +111,7 @@ def progress(args) -> dict:
 
 def friction(args) -> dict:
     """Wall-friction sweep in a straight W 0.42 m tube, floor friction 0.001 (the default)."""
-    sim = SimConfig(max_time=args.cycles * CYCLE)
+    sim = _sim(max_time=args.cycles * CYCLE)
     rows = {}
     for mu in (0.0, 0.01, 0.05, 0.1, 0.3, 0.9, 1.2):
         length = 12.0
@@ -111,7 +128,7 @@ def friction(args) -> dict:
 
 def frictionless(args) -> dict:
     """Wall and floor friction 0: net progress per cycle must be ~0 (no hidden friction)."""
-    sim = SimConfig(max_time=args.cycles * CYCLE)
+    sim = _sim(max_time=args.cycles * CYCLE)
     rows = {}
     for name, radius in [("straight_W0.42", math.inf), ("arc_R3_W0.42", 3.0)]:
         length = 12.0
@@ -141,7 +158,7 @@ def blocky(args) -> dict:
     """Blocky (piecewise-straight) walls: frictionless drift per cycle in a straight section
     (and the same for smooth bumpy walls, for comparison), progress and anchor slip at the
     default friction there, and whole runs through short curved blocky tubes."""
-    sim = SimConfig(max_time=args.cycles * CYCLE)
+    sim = _sim(max_time=args.cycles * CYCLE)
     rows: dict = {}
     cases = (
         ("blocky_frictionless", "blocky", 0.0, 0.0),
@@ -160,7 +177,7 @@ def blocky(args) -> dict:
             seed=seed, length=args.length, entrance_canal_length=6.5, wall_style="blocky"
         )
         samples: list = []
-        result = simulate(cfg, ROBOT, GAIT, SimConfig(max_time=args.max_time), samples.append)
+        result = simulate(cfg, ROBOT, GAIT, _sim(max_time=args.max_time), samples.append)
         t = np.array([s.t for s in samples])
         mask = np.array([s.mask for s in samples])
         poses = np.array([s.segment_poses for s in samples])
@@ -209,7 +226,7 @@ def zigzag_tube(seed: int, amplitude: float, piece: float = 0.25, length: float 
 
 def zigzag(args) -> dict:
     """Frictionless progress per cycle in constant-width zigzag channels (corners only)."""
-    sim = SimConfig(max_time=args.cycles * CYCLE)
+    sim = _sim(max_time=args.cycles * CYCLE)
     rows = {}
     for amplitude in args.amplitudes:
         for seed in args.seeds:
@@ -221,12 +238,12 @@ def zigzag(args) -> dict:
 
 def completion(args) -> dict:
     """Full default 20 m tubes: does the snake reach the end? (one run per seed)."""
-    prior = _load().get("completion", {}).get("runs", {})
+    prior = _load().get(_section("completion"), {}).get("runs", {})
     runs = dict(prior)
     for seed in args.seeds:
         cfg = TubeConfig(seed=seed)
         t0 = time.perf_counter()
-        result = simulate(cfg, ROBOT, GAIT, SimConfig(max_time=args.max_time), lambda s: None)
+        result = simulate(cfg, ROBOT, GAIT, _sim(max_time=args.max_time), lambda s: None)
         runs[str(seed)] = {
             "reason": result.reason,
             "progress_m": result.progress_m,
@@ -267,7 +284,7 @@ def _save(section: str, data: dict) -> None:
         "configs": {
             "robot": ROBOT.to_dict(),
             "gait": GAIT.to_dict(ROBOT.n_segments),
-            "sim": SimConfig().to_dict(),
+            "sim": _sim().to_dict(),
         },
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -297,7 +314,14 @@ def main() -> None:
     z.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     z.add_argument("--cycles", type=int, default=3)
     z.add_argument("--amplitudes", type=float, nargs="+", default=[0.005, 0.001])
+    for sp in (a, b, f, c, k, z):
+        sp.add_argument("--dt", type=float, default=None, help="physics step (s), e.g. 1/480")
+        sp.add_argument("--solver-iterations", type=int, default=None)
     args = ap.parse_args()
+    if args.dt is not None:
+        SIM_OVERRIDES["dt"] = args.dt
+    if args.solver_iterations is not None:
+        SIM_OVERRIDES["solver_iterations"] = args.solver_iterations
     table = {
         "zigzag": zigzag,
         "progress": progress,
@@ -306,7 +330,7 @@ def main() -> None:
         "blocky": blocky,
     }
     data = {**table, "completion": completion}[args.what](args)
-    _save(args.what, data)
+    _save(_section(args.what), data)
 
 
 if __name__ == "__main__":
