@@ -44,12 +44,18 @@ class SelfOccupancyConfig:
     simplify_m: float = 0.002  # tolerance for simplifying the free-space union (0: exact)
     min_hole_m2: float = 0.0025  # fill holes smaller than one 5 cm grid cell: gaps between
     #                              footprints sampled at intervals, below the map's resolution
+    skip_band_m: float = 0.003  # skip a footprint when all of it but a band this wide along
+    #   its edges lies in cells already covered (see union_footprints): the union then moves
+    #   by at most this much (Hausdorff). On a 20 m run 0.003 m changed the free-space area by
+    #   3e-6 (after the 2 mm simplification) and cut the union's CPU time by ~20 %
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.interval_s) and self.interval_s > 0):
             raise ValueError(f"self-occupancy interval_s must be > 0, got {self.interval_s!r}")
-        if min(self.dedup_m, self.simplify_m, self.min_hole_m2) < 0:
-            raise ValueError("self-occupancy dedup_m, simplify_m, min_hole_m2 must be >= 0")
+        if min(self.dedup_m, self.simplify_m, self.min_hole_m2, self.skip_band_m) < 0:
+            raise ValueError(
+                "self-occupancy dedup_m, simplify_m, min_hole_m2, skip_band_m must be >= 0"
+            )
 
 
 @dataclass
@@ -239,10 +245,11 @@ def _line_interval(cx, cy, ux, uy, vx, vy, half_u, half_v, y):
 
 
 @njit(cache=True)
-def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny):
+def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny, band):
     """The two scanline passes of `_interior_cells` (compiled: one loop over footprints and
     their rows of cells, instead of (footprints x rows) temporaries and a dense difference
-    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool)``."""
+    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool)``. ``band``
+    shrinks the footprint for the redundancy test only (see `union_footprints`)."""
     n = ctr.shape[0]
     h = 0.5 * cell
     margin = 1e-9
@@ -276,13 +283,14 @@ def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny):
             prefix[r, c + 1] = acc
     redundant = np.zeros(n, dtype=np.bool_)
     for f in range(n):
-        if not rect[f]:
+        if not rect[f] or a[f] <= band or b[f] <= band:  # nothing left inside the band
             continue
         su = h * (abs(u[f, 0]) + abs(u[f, 1]))
         sv = h * (abs(v[f, 0]) + abs(v[f, 1]))
-        outer_u, outer_v = a[f] + su + margin, b[f] + sv + margin
+        outer_u, outer_v = a[f] + su + margin - band, b[f] + sv + margin - band
         # every row whose cells the footprint's box (grown by half a cell) can reach
-        y_lo, y_hi = box_lo[f, 1] - h - margin, box_hi[f, 1] + h + margin
+        grow = h + margin - band
+        y_lo, y_hi = box_lo[f, 1] - grow, box_hi[f, 1] + grow
         r0 = max(0, int(np.ceil((y_lo - lo[1]) / cell - 0.5)))
         r1 = int(np.floor((y_hi - lo[1]) / cell - 0.5))
         if r1 >= ny:  # reaches past the grid: cannot be proven inside
@@ -293,8 +301,8 @@ def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny):
             xmin, xmax = _line_interval(
                 ctr[f, 0], ctr[f, 1], u[f, 0], u[f, 1], v[f, 0], v[f, 1], outer_u, outer_v, y
             )
-            xmin = max(xmin, box_lo[f, 0] - h - margin)
-            xmax = min(xmax, box_hi[f, 0] + h + margin)
+            xmin = max(xmin, box_lo[f, 0] - grow)
+            xmax = min(xmax, box_hi[f, 0] + grow)
             c0 = np.ceil((xmin - margin - lo[0]) / cell - 0.5)
             c1 = np.floor((xmax + margin - lo[0]) / cell - 0.5)
             if not c0 <= c1:
@@ -311,7 +319,7 @@ def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny):
     return covered, redundant
 
 
-def _interior_cells(corners: np.ndarray, cell: float):
+def _interior_cells(corners: np.ndarray, cell: float, band: float = 0.0):
     """Cells lying wholly inside at least one footprint, and the footprints lying wholly in
     such cells.
 
@@ -322,19 +330,22 @@ def _interior_cells(corners: np.ndarray, cell: float):
     cells it can touch, by separating axes) is covered. Covered cells lie inside the union and
     a redundant footprint lies in covered cells, so union(footprints) = union(covered cells,
     other footprints), exactly. Both tests run row by row of cells (scanlines), so the cost
-    grows with the footprints' extent in cells, not its square.
+    grows with the footprints' extent in cells, not its square. ``band`` > 0 runs the
+    redundancy test on each footprint shrunk by ``band`` (see `union_footprints`).
     """
     ctr, u, v, a, b, rect = _rectangles(corners)
     lo = corners.min(axis=(0, 1)) - 2.0 * cell
     nx, ny = (np.floor((corners.max(axis=(0, 1)) - lo) / cell).astype(np.int64) + 3).tolist()
     box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
     covered, redundant = _scan_cells(
-        ctr, u, v, a, b, rect, box_lo, box_hi, lo, float(cell), int(nx), int(ny)
+        ctr, u, v, a, b, rect, box_lo, box_hi, lo, float(cell), int(nx), int(ny), float(band)
     )
     return covered, lo, redundant
 
 
-def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> BaseGeometry:
+def union_footprints(
+    corners: np.ndarray, cell: float = INTERIOR_CELL_M, band: float = 0.0
+) -> BaseGeometry:
     """The exact union of footprint quadrilaterals ``(F, 4, 2)``, fast for heavy overlap.
 
     Why: tens of thousands of overlapping footprints make a plain ``union_all`` spend seconds
@@ -342,6 +353,12 @@ def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> Base
     row strips first, footprints wholly inside those cells are skipped (see
     `_interior_cells`), and only the strips and the remaining footprints near the free
     space's edges go to GEOS: the same set, at a fraction of the cost.
+
+    ``band`` > 0 also skips a footprint whose part deeper than ``band`` inside it lies in
+    covered cells. What it alone covered lies within ``band`` of that deeper part, which
+    stays in the union, so the result is within ``band`` of the exact union (Hausdorff) and
+    never larger. Footprints near the edges of the free space overlap by far more than a few
+    millimetres, so a small band drops many of the polygons GEOS would have to merge.
     """
     corners = np.asarray(corners, dtype=float).reshape(-1, 4, 2)
     if corners.shape[0] == 0:
@@ -350,7 +367,7 @@ def union_footprints(corners: np.ndarray, cell: float = INTERIOR_CELL_M) -> Base
         return shapely.union_all(shapely.polygons(corners))
     span = corners.max(axis=(0, 1)) - corners.min(axis=(0, 1))
     cell = max(cell, float(np.sqrt(span[0] * span[1] / _MAX_CELLS)))  # a spread-out map
-    covered, lo, redundant = _interior_cells(corners, cell)
+    covered, lo, redundant = _interior_cells(corners, cell, band)
     padded = np.zeros((covered.shape[0], covered.shape[1] + 2), dtype=np.int8)
     padded[:, 1:-1] = covered
     step = np.diff(padded, axis=1)
@@ -399,7 +416,7 @@ def free_space(world_corners: np.ndarray, cfg: SelfOccupancyConfig | None = None
     if world_corners.shape[0] == 0:
         return shapely.Polygon()
     keep = _moved_mask(world_corners, cfg.dedup_m)
-    union = union_footprints(world_corners[keep])
+    union = union_footprints(world_corners[keep], band=cfg.skip_band_m)
     if cfg.min_hole_m2 > 0:
         union = fill_small_holes(union, cfg.min_hole_m2)
     if cfg.simplify_m > 0:

@@ -211,3 +211,25 @@ def test_compiled_dedup_equals_the_plain_rule(seed):
     assert np.array_equal(keep, _moved_mask_reference(corners, 0.002))
     assert 0.1 < keep.mean() < 0.9  # both branches are exercised
     assert _moved_mask(corners, 0.0).all()
+
+
+@pytest.mark.parametrize("band", [0.002, 0.005])
+def test_skip_band_moves_the_union_by_at_most_the_band(band):
+    corners = _random_footprints(2, 1500)
+    exact = union_footprints(corners, cell=0.01)
+    approx = union_footprints(corners, cell=0.01, band=band)
+    assert approx.difference(exact).area < 1e-10  # never larger than the exact union
+    assert exact.hausdorff_distance(approx) <= band + 1e-9
+    assert exact.area - approx.area < 0.002 * exact.area
+    # the band really lets more footprints be skipped
+    assert _interior_cells(corners, 0.01, band)[2].sum() > _interior_cells(corners, 0.01)[2].sum()
+
+
+def test_skip_band_changes_the_free_space_of_a_run_by_little(run):
+    nodes = _nodes(run.t.size)
+    occ = collect_self_occupancy(run.t, run.measured, run.poses, nodes, ROBOT)
+    world = place_self_occupancy(occ, run.poses[nodes])
+    exact = free_space(world, SelfOccupancyConfig(skip_band_m=0.0))
+    fast = free_space(world, SelfOccupancyConfig())  # the default band
+    assert abs(fast.area - exact.area) < 1e-3 * exact.area
+    assert fast.symmetric_difference(exact).area < 1e-3 * exact.area
