@@ -59,27 +59,50 @@ def _poses_slow(path: Path, data: bytes, i: int) -> tuple[int, np.ndarray]:
     return ns, np.array(rows, dtype=float).reshape(-1, 4)
 
 
-def _decode_poses(path: Path, datas: list[bytes], n_segments: int | None) -> tuple:
-    """(ns (M,), x, y, qz, qw each (M, n)); the writer's fixed layout is parsed in blocks."""
-    m = len(datas)
+def _decode_poses(path: Path, blocks: list[np.ndarray], n_segments: int | None) -> tuple:
+    """(ns (M,), quad (M, n, 4) of x, y, qz, qw); the writer's fixed layout is parsed in
+    blocks straight from the reader's payload rows (no per-message bytes copies: those were
+    the ground-truth read's memory peak, ~65 MB for a 40 m run)."""
+    rows_of = [b for b in blocks if b.shape[0]]
+    m = sum(b.shape[0] for b in rows_of)
     if m == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, n_segments or 0, 4))
     if n_segments is None:
-        n_segments = len(_poses_slow(path, datas[0], 0)[1])
+        n_segments = len(_poses_slow(path, rows_of[0][0].tobytes(), 0)[1])
     layout = _poses_layout(n_segments)
     ns = np.empty(m, dtype=np.int64)
     quad = np.empty((m, n_segments, 4))
-    fast = np.flatnonzero([len(d) == layout.length for d in datas])
-    slow = sorted(set(range(m)) - set(fast.tolist()))
-    for b in range(0, fast.size, 256):
-        idx = fast[b : b + 256]
-        rows = np.frombuffer(b"".join([datas[i] for i in idx]), dtype=np.uint8)
-        ok, vals = layout.parse(rows.reshape(idx.size, layout.length))
+    slow: list[tuple[int, bytes]] = []
+    pending: list[tuple[int, np.ndarray]] = []  # (index of first row, rows) to parse together
+
+    def parse_pending() -> None:
+        # ~256 rows per parse: the reader's blocks are one chunk (~24 messages) each, and
+        # the layout parser's cost is mostly per call
+        if not pending:
+            return
+        rows = np.concatenate([r for _, r in pending]) if len(pending) > 1 else pending[0][1]
+        idx = np.concatenate([i + np.arange(r.shape[0]) for i, r in pending])
+        pending.clear()
+        ok, vals = layout.parse(rows)
         ns[idx[ok]] = vals[ok, 0].astype(np.int64) * _NS + vals[ok, 1].astype(np.int64)
         quad[idx[ok]] = vals[ok, 2:].reshape(-1, n_segments, 4)
-        slow.extend(idx[~ok].tolist())
-    for i in slow:
-        ns[i], q = _poses_slow(path, datas[i], i)
+        slow.extend((int(idx[k]), rows[k].tobytes()) for k in np.flatnonzero(~ok))
+
+    first, n_pending = 0, 0
+    for block in rows_of:
+        if block.shape[1] != layout.length:
+            slow.extend((first + r, block[r].tobytes()) for r in range(block.shape[0]))
+        else:
+            pending.append((first, block))
+            n_pending += block.shape[0]
+            if n_pending >= 256:
+                parse_pending()
+                n_pending = 0
+        first += block.shape[0]
+    parse_pending()
+    slow.sort(key=lambda item: item[0])
+    for i, data in slow:
+        ns[i], q = _poses_slow(path, data, i)
         if q.shape != (n_segments, 4):
             raise LogError(
                 f"{path}: {TOPIC_GT_SEGMENTS} message {i} has {q.shape[0]} poses, "
@@ -129,7 +152,7 @@ def read_ground_truth(
             n_segments = int(json.loads(robot["n_segments"]))
         except (ValueError, TypeError):
             n_segments = None
-    ns, quad = _decode_poses(path, seg.data, n_segments)
+    ns, quad = _decode_poses(path, seg.blocks, n_segments)
     if ns.size > 1 and (np.diff(ns) <= 0).any():
         raise LogError(f"{path}: ground-truth timestamps do not increase")
     theta = 2.0 * np.arctan2(quad[..., 2], quad[..., 3])
