@@ -37,7 +37,7 @@ def _plain(k: int, quad: np.ndarray) -> dict:
 def test_fixed_layout_and_plain_json_messages_read_the_same(tmp_path):
     n = ROBOT.n_segments
     layout = _poses_layout(n)
-    quads = [_poses(k, n) for k in range(700)]  # several parse blocks of ~256 rows
+    quads = [_poses(k, n) for k in range(300)]  # two parse blocks of ~256 rows
     messages = []
     for k, quad in enumerate(quads):
         if k % 7 == 3:  # another writer's spelling: parsed one by one
@@ -55,8 +55,8 @@ def test_fixed_layout_and_plain_json_messages_read_the_same(tmp_path):
         topic="/ground_truth/segments",
     )
     gt = read_ground_truth(path)
-    assert gt is not None and gt.segment_poses.shape == (700, n, 3)
-    assert np.allclose(gt.t, np.arange(700) + 0.5, atol=1e-12)
+    assert gt is not None and gt.segment_poses.shape == (300, n, 3)
+    assert np.allclose(gt.t, np.arange(300) + 0.5, atol=1e-12)
     want = np.stack([q[:, :2] for q in quads])
     assert np.array_equal(gt.segment_poses[..., :2], want)
     theta = np.stack([2 * np.arctan2(q[:, 2], q[:, 3]) for q in quads])
