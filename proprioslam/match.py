@@ -87,11 +87,13 @@ class MatchConfig:
     # under the sum of both covariances; 11.34 is the 99% bound. Contours in a bend can slide
     # along it and fit at a wrong pose with a small residual and a too-small covariance.
     max_innovation_chi2: float = 11.34
-    # Covariance. Defaults chosen on seven simulated 20 m runs against ground truth
-    # (bench/estimator_quality.py; tube seeds 1-3 at 50 solver iterations, then four more):
-    # accepted-match NEES mean 1.5, 0.5 % above 11.34 (was mean 8, 12 %), 2 of 430 accepted
-    # matches outside their 99 % ellipsoid (was 50); node RMSE below the previous settings on
-    # all seven. The trajectory is sensitive to the model-error sizes (see the commit log).
+    # Covariance. Defaults chosen on simulated 20 m runs against ground truth
+    # (bench/estimator_quality.py; tube seeds 1-3 at 50 solver iterations, then six more at
+    # the sim defaults). With the spline walls: accepted-match NEES mean 1.5 (was 8). With
+    # the offset walls (contour.offset_contour) the matches got better and that was too
+    # cautious (NEES median 0.47, mean 1.35 over nine runs): control_point_sigma_m 0.006 ->
+    # 0.002 gives mean 2.99 (3 = honest, median 1.07, 5.5 % above 11.34, a heavy tail) and
+    # mean node RMSE 0.077 -> 0.065 m. The trajectory is sensitive to these sizes.
     sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
     correlation_length_m: float = 0.5  # samples closer than this are not independent
     # Normals over chords of +-this for the covariance (0: exact). The control-point term
@@ -105,19 +107,13 @@ class MatchConfig:
     # Model error: each contour control point (apex, inflection) misplaced by this much
     # (isotropic, independent), carried through the splines into the fit (0: off); see
     # _model_covariance.
-    control_point_sigma_m: float = 0.006
+    control_point_sigma_m: float = 0.002
     # ... scaled by a curve's total turning (contour_bend) over this, up to 1: on a straight
     # wall the apexes lie on the line; in a bend the splines cut it (inf: no scaling).
     control_point_bend_rad: float = 0.6
     # Model error: the centre of the rotation the contours leave free (a slide along a bend)
     # is known to this much (m); see _with_rotation_centre_error (0: off).
     rotation_centre_sigma_m: float = 0.5
-    # The centreline through the inflection points (the paper's third curve) is only on the
-    # tube's centre in a straight tube: in a bend the inflections sit ~16 mm per 1/m of tube
-    # curvature towards the inside (two 20 m runs, ground truth). Contours that turn more
-    # than this (either pose's centreline, contour_bend) are matched on the two walls only
-    # (inf: always all three curves, as the paper).
-    centre_max_bend_rad: float = math.inf
 
 
 @dataclass
@@ -631,22 +627,9 @@ def _curve_basis_cached(
     return basis[0], basis[1], contour_bend(poly)
 
 
-def _control_points(c: Contours) -> tuple[np.ndarray, ...]:
+def _control_points(c: Contours) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The control points of ``Contours.curves()``, in the same order."""
-    return (c.peak_points, c.trough_points, c.centre_points)[: len(c.curves())]
-
-
-class _WallContours(Contours):
-    """Contours matched on the two walls only (the centreline left out, see MatchConfig)."""
-
-    def curves(self) -> tuple[np.ndarray, ...]:  # type: ignore[override]
-        return self.peaks, self.troughs
-
-
-def _walls_only(c: Contours) -> Contours:
-    return _WallContours(
-        c.peaks, c.troughs, c.centre, c.peak_points, c.trough_points, c.centre_points
-    )
+    return c.peak_points, c.trough_points, c.centre_points
 
 
 def _model_covariance(
@@ -781,10 +764,6 @@ def match_contours(
     guess = np.asarray(guess, dtype=float).copy()
     if cfg.optimiser not in ("lsq", "nelder-mead"):
         raise ValueError(f"unknown match optimiser {cfg.optimiser!r}: use 'lsq' or 'nelder-mead'")
-    if math.isfinite(cfg.centre_max_bend_rad) and (
-        max(contour_bend(a.centre), contour_bend(b.centre)) > cfg.centre_max_bend_rad
-    ):
-        a, b = _walls_only(a), _walls_only(b)
     # Fig. 7's front/back roles are judged at the guess; if the fit lands where the roles
     # swap (a poor guess), fit again with the swapped roles and keep the better fit.
     b_front = _front_is_b(a, b, guess)

@@ -96,6 +96,7 @@ class Result:
             "n_matches": len(accepted),
             "n_matches_rejected": len(self.matches) - len(accepted),
             "matches_rejected_by_reason": rejected,
+            "n_matches_cycle_confirmed": sum(1 for m in accepted if m.cycle_confirmed),
             "path_length_raw_m": float(np.linalg.norm(steps, axis=1).sum()),
             "path_length_optimised_m": float(
                 np.linalg.norm(np.diff(self.trajectory_optimised[:, :2], axis=0), axis=1).sum()

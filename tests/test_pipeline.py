@@ -120,6 +120,7 @@ def test_map_writes_every_fixed_output(demo_outputs: tuple[Path, Path]) -> None:
     bare = json.loads((without_gt / "report.json").read_text())
     assert ALWAYS_KEYS <= set(bare) and not (GT_KEYS & set(bare))
     assert report["n_stable_poses"] >= 3 and report["n_matches"] >= 2
+    assert 0 <= report["n_matches_cycle_confirmed"] <= report["n_matches"]
     tum = np.loadtxt(with_gt / "trajectory_optimised.tum")
     assert tum.shape == (report["n_samples"], 8)
     np.testing.assert_allclose(tum[:, 3], 0.0)  # planar: z = 0
