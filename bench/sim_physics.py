@@ -8,7 +8,8 @@
     .venv/bin/python bench/sim_physics.py zigzag --seeds 0 1    # corners, constant width
 
 ``--dt`` and ``--solver-iterations`` override the defaults to compare settings; such results are
-kept under their own key (e.g. ``frictionless@solver_iterations=10``).
+kept under their own key (e.g. ``frictionless@solver_iterations=10``), as are runs given a
+``--tag`` (``completion@TAG``: e.g. the same seeds after a change of the simulator code).
 
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
 the command line, the configs and the machine, so every number says where it came from. Run
@@ -43,6 +44,7 @@ CYCLE = GAIT.cycle_time(ROBOT.n_segments)
 
 
 SIM_OVERRIDES: dict = {}  # --dt / --solver-iterations: settings compared with the defaults
+TAGS: list[str] = []  # --tag: a results key of its own (e.g. a code change compared with before)
 
 
 def _sim(**kwargs) -> SimConfig:
@@ -53,7 +55,7 @@ def _sim(**kwargs) -> SimConfig:
 def _section(name: str) -> str:
     """Results key: the section, tagged with any overridden settings (defaults stay apart)."""
     tags = [f"{k}={v:.6g}" for k, v in sorted(SIM_OVERRIDES.items())]
-    return "@".join([name, *tags])
+    return "@".join([name, *tags, *TAGS])
 
 
 def _stats(values) -> dict:
@@ -317,7 +319,10 @@ def main() -> None:
     for sp in (a, b, f, c, k, z):
         sp.add_argument("--dt", type=float, default=None, help="physics step (s), e.g. 1/480")
         sp.add_argument("--solver-iterations", type=int, default=None)
+        sp.add_argument("--tag", default=None, help="store the results under SECTION@TAG")
     args = ap.parse_args()
+    if args.tag:
+        TAGS.append(args.tag)
     if args.dt is not None:
         SIM_OVERRIDES["dt"] = args.dt
     if args.solver_iterations is not None:
