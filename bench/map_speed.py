@@ -4,7 +4,9 @@ Why: the goal is a 20 m run mapped in < 3 s and < 500 MB on a laptop-class core,
 whole Fig. 10 sweep is dominated by simulation, not by mapping. Each measurement is the real
 command in a child process (interpreter start-up and imports included, as a user sees it);
 peak memory is that child's own maximum resident set size (`os.wait4` rusage), so repeats do
-not contaminate each other.
+not contaminate each other. The child's CPU time (user + system, same rusage) is kept too: on a
+shared machine it moves far less than the wall time. Start-up (importing what `map` imports)
+is measured on its own the same way.
 
 Logs are recorded once (`proprioslam record`) into bench/results/logs/ and reused.
 
@@ -62,8 +64,8 @@ def tool(name: str) -> str:
     return str(path) if path.exists() else shutil.which(name) or name
 
 
-def measure(cmd: list[str]) -> tuple[float, float, int]:
-    """Run `cmd` as a child: (wall seconds, its peak RSS in MB, exit status)."""
+def measure(cmd: list[str]) -> tuple[float, float, float]:
+    """Run `cmd` as a child: (wall seconds, its peak RSS in MB, its CPU seconds)."""
     with tempfile.TemporaryFile() as err_file:  # a file, not a pipe: no deadlock on chatter
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
@@ -75,7 +77,8 @@ def measure(cmd: list[str]) -> tuple[float, float, int]:
     if proc.returncode != 0:
         last = (err.strip().splitlines() or ["?"])[-1]
         raise SystemExit(f"error: {' '.join(cmd)} failed: {last}")
-    return wall, usage.ru_maxrss / 1024.0, proc.returncode  # ru_maxrss is in KiB on Linux
+    # ru_maxrss is in KiB on Linux
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime
 
 
 def ensure_log(length: float, seed: int, logs: Path) -> tuple[Path, float | None]:
@@ -95,15 +98,16 @@ def ensure_log(length: float, seed: int, logs: Path) -> tuple[Path, float | None
 
 def bench_one(log: Path, repeats: int) -> dict:
     """Map `log` `repeats` times; medians, all samples, and the pipeline's stage timings."""
-    walls, rss, stages = [], [], []
+    walls, rss, cpus, stages = [], [], [], []
     report: dict = {}
     with tempfile.TemporaryDirectory(prefix="map-speed-") as tmp:
         out = Path(tmp) / "map"
         for _ in range(repeats):
             cmd = [tool("proprioslam"), "map", str(log), "--out", str(out), "--force"]
-            wall, peak, _ = measure(cmd)
+            wall, peak, cpu = measure(cmd)
             walls.append(wall)
             rss.append(peak)
+            cpus.append(cpu)
             report = json.loads((out / "report.json").read_text())
             stages.append(report.get("timing_s", {}))
     stage_names = sorted({k for s in stages for k in s})
@@ -117,10 +121,33 @@ def bench_one(log: Path, repeats: int) -> dict:
         "n_matches": report.get("n_matches"),
         "wall_s_median": round(statistics.median(walls), 3),
         "wall_s_all": [round(w, 3) for w in walls],
+        "cpu_s_median": round(statistics.median(cpus), 3),
+        "cpu_s_all": [round(c, 3) for c in cpus],
         "peak_rss_mb_max": round(max(rss), 1),
         "pipeline_timing_s_median": {
             k: round(statistics.median(s.get(k, 0.0) for s in stages), 4) for k in stage_names
         },
+    }
+
+
+STARTUP_IMPORTS = (
+    "import proprioslam.cli, proprioslam.pipeline, proprioslam.export, "
+    "proprioslam.evaluation.report"
+)
+
+
+def bench_startup(repeats: int) -> dict:
+    """Wall and CPU seconds of a child that only imports what `proprioslam map` imports."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        wall, _, cpu = measure([sys.executable, "-c", STARTUP_IMPORTS])
+        walls.append(wall)
+        cpus.append(cpu)
+    return {
+        "what": f"python -c {STARTUP_IMPORTS!r}",
+        "wall_s_median": round(statistics.median(walls), 3),
+        "cpu_s_median": round(statistics.median(cpus), 3),
+        "wall_s_all": [round(w, 3) for w in walls],
     }
 
 
@@ -138,6 +165,11 @@ def main() -> None:
         raise SystemExit(f"error: --lengths must be numbers, got {args.lengths!r}") from None
     if args.repeats < 1:
         raise SystemExit("error: --repeats must be at least 1")
+    startup = bench_startup(max(3, args.repeats))
+    print(
+        f"start-up (imports): {startup['wall_s_median']:.2f} s wall, "
+        f"{startup['cpu_s_median']:.2f} s CPU"
+    )
     rows = []
     for length in lengths:
         log, record_s = ensure_log(length, args.seed, args.logs)
@@ -146,7 +178,8 @@ def main() -> None:
             row["record_wall_s"] = round(record_s, 1)
         rows.append(row)
         print(
-            f"{length:g} m: map {row['wall_s_median']:.2f} s (median of {args.repeats}), "
+            f"{length:g} m: map {row['wall_s_median']:.2f} s wall, "
+            f"{row['cpu_s_median']:.2f} s CPU (medians of {args.repeats}), "
             f"peak RSS {row['peak_rss_mb_max']:.0f} MB, {row['n_samples']} samples"
         )
     goal_rows = [r for r in rows if r["length_m"] == GOAL["length_m"]]
@@ -156,7 +189,7 @@ def main() -> None:
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "machine": machine(),
         "what": "`proprioslam map LOG --out DIR --force` in a child process: wall time "
-        "(start-up included) and the child's peak RSS (ru_maxrss)",
+        "(start-up included), the child's CPU time (user + sys) and peak RSS (ru_maxrss)",
         "goal": GOAL,
         "goal_met": (
             None
@@ -164,6 +197,7 @@ def main() -> None:
             else goal_rows[0]["wall_s_median"] < GOAL["wall_s"]
             and goal_rows[0]["peak_rss_mb_max"] < GOAL["peak_rss_mb"]
         ),
+        "startup": startup,
         "results": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
