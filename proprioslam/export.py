@@ -209,6 +209,7 @@ def write_occupancy_png(
         for name, traj in (trajectories or {}).items()
     }
     pts = np.zeros((0, 2)) if contacts is None else np.asarray(contacts, float).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]  # Pillow cannot draw NaN; matplotlib skipped them
     x0, x1, y0, y1 = grid.extent()
     aspect = (y1 - y0) / max(x1 - x0, 1e-9)
     width_px = max(200, round(10.0 * dpi))
@@ -252,10 +253,11 @@ def write_occupancy_png(
     ]
     for name in sorted(trajs, key=lambda n: n != "raw"):
         colour = _TRAJECTORY_COLOURS.get(name, "#2ca02c")
-        xy = to_px(_plot_decimated(trajs[name])[:, :2])
+        traj = trajs[name][np.isfinite(trajs[name][:, :2]).all(axis=1)]
+        xy = to_px(_plot_decimated(traj)[:, :2])
         if name == "raw":
             _dashed_line(draw, xy, colour, max(1, round(1.6 * pt)), 6 * pt, 2.5 * pt)
-        else:
+        elif xy.shape[0] >= 2:
             draw.line([tuple(p) for p in xy.tolist()], fill=colour, width=max(1, round(pt)))
         legend.append(("dash" if name == "raw" else "line", colour, f"trajectory ({name})"))
     if pts.shape[0]:

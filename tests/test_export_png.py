@@ -64,3 +64,14 @@ def test_writing_the_png_does_not_import_matplotlib(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
     assert (tmp_path / "o.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_png_of_odd_inputs_still_draws(tmp_path):
+    # one free cell, a trajectory with a NaN pose and one of a single pose, a NaN contact
+    grid = build_grid(shapely.box(0, 0, 0.05, 0.05), np.zeros((0, 2)), GridConfig(padding=0.0))
+    traj = np.array([[0.0, 0.0, 0.0], [np.nan, 0.01, 0.0], [0.02, 0.02, 0.1]])
+    contacts = np.array([[0.01, 0.01], [np.nan, np.nan]])
+    trajs = {"raw": traj, "optimised": traj[:1]}
+    path = export.write_occupancy_png(tmp_path / "odd.png", grid, trajs, contacts, dpi=60)
+    img = Image.open(path)
+    assert img.size[0] == 600 and img.size[1] >= 150
