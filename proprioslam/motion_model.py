@@ -60,8 +60,11 @@ class MotionModelConfig:
     # (20 solver iterations): NEES mean 4.5/5.4/5.7/2.9/7.7/3.4 at 0.001, 7.3/11.9/13.4/4.8/
     # 15.0/5.6 at 0.0005 (the value fitted to older 50-iteration runs, NEES ~3 there, ~1.8
     # at 0.001). Mean over nine runs at 0.001 vs 0.0005: node RMSE 0.099 vs 0.107 m, IoU
-    # 0.747 vs 0.736 (five runs better, four worse); bench/results/estimator_quality_slip.json
-    slip_sigma_m: float = 0.001
+    # 0.747 vs 0.736 (five runs better, four worse); bench/results/estimator_quality_slip.json.
+    # With the offset wall contours (session 3), pooled over the nine runs' 313 odometry
+    # edges: NEES mean 3.90 at 0.001, 2.84 at 0.0013, 2.36 at 0.0015 (median 2.41/1.88/1.54);
+    # 0.0013 is the honest mean, node RMSE 0.065 -> 0.061 m
+    slip_sigma_m: float = 0.0013
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)
