@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares, minimize
 
@@ -269,26 +270,56 @@ def _closest(x, a, u, arc, length, s0, s1):
     """Closest points of queries ``x`` (B, m, 2) on polylines (vertices ``a`` (B, S+1, 2),
     unit tangents ``u`` (B, S, 2)) restricted to the arc-length pieces ``s0..s1`` (B,).
 
-    Closed-form point-to-segment distances over all segments at once. Returns the closest
-    points (B, m, 2), their arc lengths (B, m) and their segments' left normals (B, m, 2).
+    Closed-form point-to-segment distances over all segments (compiled: the match's inner
+    loop, ~60 % of its time in numpy). Returns the closest points (B, m, 2), their arc lengths
+    (B, m) and their segments' left normals (B, m, 2).
     """
-    a0 = a[:, :-1]
-    start = arc[:, :-1]
-    lo = np.maximum(s0[:, None] - start, 0.0)  # the part of each segment inside the piece,
-    hi = np.minimum(s1[:, None] - start, length)  # in arc length from the segment's start
-    valid = (length > 0.0) & (hi >= lo)
-    rx = x[:, :, None, 0] - a0[:, None, :, 0]  # (B, m, S)
-    ry = x[:, :, None, 1] - a0[:, None, :, 1]
-    proj = rx * u[:, None, :, 0] + ry * u[:, None, :, 1]
-    tau = np.minimum(np.maximum(proj, lo[:, None]), hi[:, None])
-    d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
-    d2 = np.where(valid[:, None], d2, np.inf)
-    best = np.argmin(d2, axis=-1)  # (B, m)
-    tb = np.take_along_axis(tau, best[..., None], -1)[..., 0]
-    bi = np.arange(len(x))[:, None]
-    ub = u[bi, best]
-    foot = a0[bi, best] + tb[..., None] * ub
-    return foot, start[bi, best] + tb, np.stack([-ub[..., 1], ub[..., 0]], -1)
+    x = np.ascontiguousarray(x, dtype=float)
+    return _closest_kernel(
+        x,
+        np.ascontiguousarray(a, dtype=float),
+        np.ascontiguousarray(u, dtype=float),
+        np.ascontiguousarray(arc, dtype=float),
+        np.ascontiguousarray(length, dtype=float),
+        np.ascontiguousarray(s0, dtype=float),
+        np.ascontiguousarray(s1, dtype=float),
+    )
+
+
+@njit(cache=True)
+def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compiled
+    n_b, n_m = x.shape[0], x.shape[1]
+    n_s = length.shape[1]
+    foot = np.empty((n_b, n_m, 2))
+    foot_arc = np.empty((n_b, n_m))
+    normal = np.empty((n_b, n_m, 2))
+    for b in range(n_b):
+        for i in range(n_m):
+            px, py = x[b, i, 0], x[b, i, 1]
+            best, best_d2, best_tau = 0, np.inf, 0.0
+            first_tau = 0.0
+            for j in range(n_s):
+                lo = max(s0[b] - arc[b, j], 0.0)  # the part of the segment inside the piece
+                hi = min(s1[b] - arc[b, j], length[b, j])
+                rx, ry = px - a[b, j, 0], py - a[b, j, 1]
+                proj = rx * u[b, j, 0] + ry * u[b, j, 1]
+                tau = min(max(proj, lo), hi)
+                if j == 0:
+                    first_tau = tau
+                if not (length[b, j] > 0.0 and hi >= lo):
+                    continue
+                d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
+                if d2 < best_d2:
+                    best, best_d2, best_tau = j, d2, tau
+            if best_d2 == np.inf:  # no segment inside the piece: as numpy's argmin, the first
+                best_tau = first_tau
+            ux, uy = u[b, best, 0], u[b, best, 1]
+            foot[b, i, 0] = a[b, best, 0] + best_tau * ux
+            foot[b, i, 1] = a[b, best, 1] + best_tau * uy
+            foot_arc[b, i] = arc[b, best] + best_tau
+            normal[b, i, 0] = -uy
+            normal[b, i, 1] = ux
+    return foot, foot_arc, normal
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
