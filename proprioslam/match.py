@@ -31,10 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares, minimize
 
-from proprioslam.contour import Contours
+from proprioslam.contour import Contours, CubicSpline
 from proprioslam.robot import relative, transform_points, wrap_angle
 
 __all__ = [
