@@ -5,7 +5,9 @@
 Runs the default configs (the settings logs are recorded with) on a 5 m tube, first as one
 process, then as two processes at once (the 2-core machine's worst case), and writes
 bench/results/sim_speed.json with the machine, the load average and the command. The
-real-time factor counts the simulated start procedure plus the gait time.
+real-time factor counts the simulated start procedure plus the gait time, and is given per
+wall-clock second and per CPU second of the process (``time.process_time``, world building
+included): on a shared machine the CPU figure is the fair one.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def one_run(args: tuple[int, float]) -> dict:
     def count(_sample) -> None:
         n[0] += 1
 
+    cpu0 = time.process_time()
     result = simulate(
         TubeConfig(seed=seed, length=5.0),
         RobotModel(),
@@ -45,14 +48,18 @@ def one_run(args: tuple[int, float]) -> dict:
         SimConfig(max_time=max_time),
         count,
     )
+    cpu = time.process_time() - cpu0
     simulated = result.sim_time_s + result.start_time_s
     return {
         "reason": result.reason,
         "simulated_s": simulated,
         "wall_time_s": result.wall_time_s,
+        "cpu_time_s": cpu,
         "real_time_factor": simulated / result.wall_time_s,
+        "real_time_factor_cpu": simulated / cpu,
         "physics_steps": result.physics_steps,
         "physics_steps_per_s": result.physics_steps / result.wall_time_s,
+        "physics_steps_per_cpu_s": result.physics_steps / cpu,
         "samples": n[0],
         "progress_m": result.progress_m,
     }
