@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.optimize import least_squares, minimize
 
 from proprioslam.contour import Contours, CubicSpline
 from proprioslam.robot import relative, transform_points, wrap_angle
@@ -45,6 +44,7 @@ __all__ = [
     "f_match",
     "f_match_paper",
     "gate_against_odometry",
+    "levenberg_marquardt",
     "match_consecutive",
     "match_stable_poses",
 ]
@@ -490,17 +490,71 @@ def f_cost_paper(
     return total
 
 
+def levenberg_marquardt(
+    fun,
+    x0: np.ndarray,
+    max_nfev: int = 200,
+    xtol: float = 1e-10,
+    ftol: float = 1e-10,
+    gtol: float = 1e-8,
+) -> np.ndarray:
+    """Minimise ``|r(x)|^2`` for a few parameters; ``fun(x) -> (r, J)`` with its Jacobian.
+
+    Why not scipy.optimize.least_squares: the match solves ~300 problems of 2-3 unknowns
+    per 20 m run, and scipy.optimize costs ~0.4 s to import and a few hundred microseconds
+    of set-up per call, a fifth of ``proprioslam map``'s time budget. This is the textbook
+    method (Marquardt's diagonal scaling, a step accepted only if it lowers the cost; the
+    stopping rules of MINPACK's xtol/ftol/gtol); on the match problems it stops where
+    least_squares(method="lm") does (test: tests/test_match_lm.py).
+    """
+    x = np.array(x0, dtype=float)
+    r, jac = fun(x)
+    cost = float(r @ r)
+    nfev, lam, nu = 1, None, 2.0
+    while nfev < max_nfev and cost > 0.0:
+        jtj = jac.T @ jac
+        g = jac.T @ r
+        diag = np.maximum(np.diag(jtj), 1e-12)
+        if np.max(np.abs(g) / np.sqrt(diag)) <= gtol * math.sqrt(cost):
+            return x  # the residuals are orthogonal to every column of J: a minimum
+        if lam is None:
+            lam = 1e-6 * float(diag.max())  # start close to Gauss-Newton
+        try:
+            step = -np.linalg.solve(jtj + lam * np.diag(diag), g)
+        except np.linalg.LinAlgError:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e20:
+                return x
+            continue
+        predicted = -float(step @ (2.0 * g + jtj @ step))  # decrease of |r|^2, linear model
+        x_new = x + step
+        r_new, jac_new = fun(x_new)
+        nfev += 1
+        cost_new = float(r_new @ r_new)
+        rho = (cost - cost_new) / predicted if predicted > 0.0 else -1.0
+        if np.isfinite(cost_new) and rho > 0.0:  # Nielsen's damping update
+            rel_drop, rel_predicted = (cost - cost_new) / cost, predicted / cost
+            small_step = math.sqrt(float(step @ (diag * step))) <= xtol * (
+                math.sqrt(float(x @ (diag * x))) + xtol
+            )
+            x, r, jac, cost = x_new, r_new, jac_new, cost_new
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if (rel_drop <= ftol and rel_predicted <= ftol) or small_step:
+                return x
+        else:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e20:
+                return x
+    return x
+
+
 def _fit_lsq(problem: _Problem, x0: np.ndarray, cfg: MatchConfig) -> np.ndarray:
-    res = least_squares(
-        lambda x: problem.evaluate(x)[0],
-        x0,
-        jac=lambda x: problem.evaluate(x)[1],
-        method="lm",
-        max_nfev=cfg.lsq_max_nfev,
-        xtol=1e-10,
-        ftol=1e-10,
-    )
-    return res.x
+    def fun(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, jac, _, _ = problem.evaluate(x)
+        return r, jac
+
+    return levenberg_marquardt(fun, x0, cfg.lsq_max_nfev)
 
 
 def _fit_nelder_mead(
@@ -513,6 +567,8 @@ def _fit_nelder_mead(
             return f_cost_paper(a, b, x, cfg.k, problem.b_front)
     else:
         fun = problem.cost
+    from scipy.optimize import minimize  # the paper's optimiser only: a slow import
+
     simplex = np.vstack([x0] + [x0 + np.eye(3)[i] * cfg.nm_initial_step[i] for i in range(3)])
     res = minimize(
         fun,
@@ -773,16 +829,12 @@ def _refit_in_subspace(
     q, _ = np.linalg.qr(np.c_[bad, np.eye(3)])
     good = q[:, bad.shape[1] : 3]  # orthonormal complement of the degenerate directions
     z0 = good.T @ (xi - guess)
-    res = least_squares(
-        lambda z: problem.evaluate(guess + good @ z)[0],
-        z0,
-        jac=lambda z: problem.evaluate(guess + good @ z)[1] @ good,
-        method="lm",
-        max_nfev=cfg.lsq_max_nfev,
-        xtol=1e-10,
-        ftol=1e-10,
-    )
-    out = guess + good @ res.x
+
+    def fun(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, jac, _, _ = problem.evaluate(guess + good @ z)
+        return r, jac @ good
+
+    out = guess + good @ levenberg_marquardt(fun, z0, cfg.lsq_max_nfev)
     return np.array([out[0], out[1], float(wrap_angle(out[2]))])
 
 
