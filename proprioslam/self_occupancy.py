@@ -44,10 +44,10 @@ class SelfOccupancyConfig:
     simplify_m: float = 0.002  # tolerance for simplifying the free-space union (0: exact)
     min_hole_m2: float = 0.0025  # fill holes smaller than one 5 cm grid cell: gaps between
     #                              footprints sampled at intervals, below the map's resolution
-    skip_band_m: float = 0.003  # skip a footprint when all of it but a band this wide along
-    #   its edges lies in cells already covered (see union_footprints): the union then moves
-    #   by at most this much (Hausdorff). On a 20 m run 0.003 m changed the free-space area by
-    #   3e-6 (after the 2 mm simplification) and cut the union's CPU time by ~20 %
+    skip_band_m: float = 0.0  # > 0: skip a footprint when all of it but a band this wide
+    #   along its edges lies in cells already covered (see union_footprints): the union then
+    #   moves by at most this much (Hausdorff). 0.003 m cut the union's CPU by ~20 % before
+    #   union_footprints set aside footprints with covered boundaries; since then ~3 %: exact
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.interval_s) and self.interval_s > 0):
@@ -386,8 +386,147 @@ def union_footprints(
         lo[0] + stop[first] * cell,
         lo[1] + (rows[last] + 1) * cell,
     )
-    rest = shapely.polygons(corners[~redundant])
-    return shapely.union_all(np.concatenate([strips, rest]))
+    rest_corners = corners[~redundant]
+    # Footprints whose whole boundary lies in covered cells or in other footprints are
+    # merged last, and only if the union of the others does not already cover them (a hole
+    # of the others inside one of them, or a gap between boundary samples): exact, and GEOS
+    # merges a third of the polygons (most footprints near the edges add no edge of the
+    # union: 6.4k of 9.5k on a 20 m run)
+    inner = _boundary_covered(rest_corners, covered, lo, cell)
+    union = shapely.union(
+        shapely.union_all(strips), shapely.union_all(shapely.polygons(rest_corners[~inner]))
+    )
+    check = shapely.polygons(rest_corners[inner])
+    if check.size:
+        shapely.prepare(union)
+        missing = check[~shapely.covers(union, check)]
+        if missing.size:
+            union = shapely.union_all(np.concatenate([[union], missing]))
+    return union
+
+
+_HASH_CELL_M = 0.05  # spatial hash of `_boundary_covered` (about a footprint's width)
+_SAMPLE_M = 0.002  # spacing of the boundary samples there
+_PUSH_M = 1e-7  # samples are pushed this far out of their own footprint
+
+
+def _boundary_covered(corners: np.ndarray, covered: np.ndarray, lo, cell: float) -> np.ndarray:
+    """(F,) bool: footprints whose boundary, sampled every `_SAMPLE_M` and pushed just
+    outside, lies in covered cells or inside other footprints not already marked.
+
+    A candidate test only: marking is sequential, so two duplicates are never both marked,
+    and `union_footprints` checks every marked footprint against the union of the rest.
+    """
+    n = corners.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    ctr, u, v, a, b, rect = _rectangles(corners)
+    box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
+    hlo = box_lo.min(axis=0)
+    i0 = np.floor((box_lo - hlo) / _HASH_CELL_M).astype(np.int64)
+    i1 = np.floor((box_hi - hlo) / _HASH_CELL_M).astype(np.int64)
+    hnx, hny = int(i1[:, 0].max()) + 1, int(i1[:, 1].max()) + 1
+    keys, owners = [], []
+    span = i1 - i0
+    for di in range(int(span[:, 0].max()) + 1):  # a footprint spans a few hash cells
+        for dj in range(int(span[:, 1].max()) + 1):
+            sel = np.flatnonzero((span[:, 0] >= di) & (span[:, 1] >= dj))
+            keys.append((i0[sel, 0] + di) * hny + i0[sel, 1] + dj)
+            owners.append(sel)
+    keys_a, owners_a = np.concatenate(keys), np.concatenate(owners)
+    order = np.argsort(keys_a, kind="stable")
+    keys_a, owners_a = keys_a[order], owners_a[order]
+    uniq = np.unique(keys_a)  # sparse: a map spread over kilometres has few occupied cells
+    start = np.searchsorted(keys_a, np.append(uniq, uniq[-1] + 1))
+    return _boundary_kernel(
+        ctr,
+        u,
+        v,
+        a,
+        b,
+        rect,
+        covered,
+        np.asarray(lo, dtype=float),
+        float(cell),
+        hlo,
+        _HASH_CELL_M,
+        hnx,
+        hny,
+        uniq,
+        start,
+        owners_a,
+        _SAMPLE_M,
+        _PUSH_M,
+    )
+
+
+@njit(cache=True)
+def _boundary_kernel(
+    ctr, u, v, a, b, rect, covered, lo, cell, hlo, hcell, hnx, hny, keys, start, items, step, push
+):
+    """`_boundary_covered`'s loop, compiled: per footprint, per edge, per sample."""
+    n = ctr.shape[0]
+    ny, nx = covered.shape
+    marked = np.zeros(n, dtype=np.bool_)
+    # corners at centre + su a u + sv b v, counter-clockwise, and their outward directions
+    sgn_u = np.array([1.0, -1.0, -1.0, 1.0])
+    sgn_v = np.array([1.0, 1.0, -1.0, -1.0])
+    for f in range(n):
+        if not rect[f]:
+            continue
+        inside = True
+        for e in range(4):
+            e1 = (e + 1) % 4
+            x0 = ctr[f, 0] + sgn_u[e] * a[f] * u[f, 0] + sgn_v[e] * b[f] * v[f, 0]
+            y0 = ctr[f, 1] + sgn_u[e] * a[f] * u[f, 1] + sgn_v[e] * b[f] * v[f, 1]
+            x1 = ctr[f, 0] + sgn_u[e1] * a[f] * u[f, 0] + sgn_v[e1] * b[f] * v[f, 0]
+            y1 = ctr[f, 1] + sgn_u[e1] * a[f] * u[f, 1] + sgn_v[e1] * b[f] * v[f, 1]
+            # the edge's outward normal is the axis whose sign both its corners share
+            if sgn_u[e] == sgn_u[e1]:
+                ox, oy = sgn_u[e] * u[f, 0], sgn_u[e] * u[f, 1]
+            else:
+                ox, oy = sgn_v[e] * v[f, 0], sgn_v[e] * v[f, 1]
+            ns = max(2, int(np.ceil(np.hypot(x1 - x0, y1 - y0) / step)) + 1)
+            for k in range(ns):
+                t = k / (ns - 1)
+                qx = x0 + t * (x1 - x0) + push * ox
+                qy = y0 + t * (y1 - y0) + push * oy
+                if k == 0 or k == ns - 1:  # a corner: push out along the other axis too
+                    cx, cy = qx - ctr[f, 0], qy - ctr[f, 1]
+                    if sgn_u[e] == sgn_u[e1]:
+                        s = 1.0 if cx * v[f, 0] + cy * v[f, 1] > 0 else -1.0
+                        qx, qy = qx + push * s * v[f, 0], qy + push * s * v[f, 1]
+                    else:
+                        s = 1.0 if cx * u[f, 0] + cy * u[f, 1] > 0 else -1.0
+                        qx, qy = qx + push * s * u[f, 0], qy + push * s * u[f, 1]
+                ci = int(np.floor((qx - lo[0]) / cell))
+                ri = int(np.floor((qy - lo[1]) / cell))
+                if 0 <= ri < ny and 0 <= ci < nx and covered[ri, ci]:
+                    continue
+                hi = int(np.floor((qx - hlo[0]) / hcell))
+                hj = int(np.floor((qy - hlo[1]) / hcell))
+                found = False
+                h = hi * hny + hj
+                at = np.searchsorted(keys, h)
+                if 0 <= hi < hnx and 0 <= hj < hny and at < keys.size and keys[at] == h:
+                    for m in range(start[at], start[at + 1]):
+                        g = items[m]
+                        if g == f or marked[g] or not rect[g]:
+                            continue
+                        ex, ey = qx - ctr[g, 0], qy - ctr[g, 1]
+                        if (
+                            abs(ex * u[g, 0] + ey * u[g, 1]) < a[g]
+                            and abs(ex * v[g, 0] + ey * v[g, 1]) < b[g]
+                        ):
+                            found = True
+                            break
+                if not found:
+                    inside = False
+                    break
+            if not inside:
+                break
+        marked[f] = inside
+    return marked
 
 
 def fill_small_holes(geom: BaseGeometry, min_area: float) -> BaseGeometry:

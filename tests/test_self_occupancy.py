@@ -230,6 +230,31 @@ def test_skip_band_changes_the_free_space_of_a_run_by_little(run):
     occ = collect_self_occupancy(run.t, run.measured, run.poses, nodes, ROBOT)
     world = place_self_occupancy(occ, run.poses[nodes])
     exact = free_space(world, SelfOccupancyConfig(skip_band_m=0.0))
-    fast = free_space(world, SelfOccupancyConfig())  # the default band
+    fast = free_space(world, SelfOccupancyConfig(skip_band_m=0.003))
     assert abs(fast.area - exact.area) < 1e-3 * exact.area
     assert fast.symmetric_difference(exact).area < 1e-3 * exact.area
+
+
+def _box(x0, y0, x1, y1):
+    """Footprint corners of an axis-aligned box (front-left, back-left, back-right, ...)."""
+    return np.array([[x1, y1], [x0, y1], [x0, y0], [x1, y0]], dtype=float)
+
+
+def test_a_footprint_plugging_a_hole_is_kept_though_its_boundary_is_covered():
+    # a frame of four boxes around a 8 x 3 cm hole, and a box over the hole whose boundary
+    # lies wholly in the frame: it looks redundant from its edges, but the hole needs it
+    frame = [
+        _box(0.00, 0.00, 0.14, 0.03),
+        _box(0.00, 0.06, 0.14, 0.09),
+        _box(0.00, 0.00, 0.03, 0.09),
+        _box(0.11, 0.00, 0.14, 0.09),
+    ]
+    plug = _box(0.02, 0.025, 0.12, 0.065)
+    filler = _random_footprints(5, 100) + [5.0, 0.0]  # enough footprints for the fast path
+    corners = np.concatenate([np.stack(frame + [plug]), filler])
+    plain = shapely.union_all(shapely.polygons(corners))
+    fast = union_footprints(corners, cell=0.01)
+    assert fast.symmetric_difference(plain).area < 1e-12
+    near = fast.intersection(shapely.box(-0.1, -0.1, 0.3, 0.2))
+    assert near.geom_type == "Polygon" and len(near.interiors) == 0  # no hole reopened
+    assert near.area == pytest.approx(0.14 * 0.09, rel=1e-9)
