@@ -323,7 +323,8 @@ class _World:
         """Advance one control tick (``steps_per_tick`` physics steps in one call).
 
         The floor friction is computed from the velocities at the tick's start and held over
-        the tick: it is 0.001 m g per segment, and a tick is 1/48 s.
+        the tick (by default 0.001 m g per segment; its regularised law changes over ~0.5 s at
+        low speed, far longer than a 1/48 s tick).
         """
         p, c, h = self.p, self.client, self.snake
         if self.floor_force > 0.0:
