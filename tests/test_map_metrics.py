@@ -105,6 +105,7 @@ def test_wall_range_of_many_points_equals_the_brute_force_projection(seed):
     from scipy.spatial import cKDTree
 
     from proprioslam.evaluation.map_metrics import _line_points, _nearest_extremes, _wall_range
+    from proprioslam.evaluation.nearest import NearestPoints
 
     rng = np.random.default_rng(seed)
     s = np.linspace(0.0, 3.0 * np.pi, 400)
@@ -116,7 +117,6 @@ def test_wall_range_of_many_points_equals_the_brute_force_projection(seed):
     # numpy interpolation = GEOS interpolation
     geos = shapely.get_coordinates(shapely.line_interpolate_point(line, d))
     assert np.abs(samples - geos).max() < 1e-9
-    tree = cKDTree(samples)
-    _, idx = tree.query(pts)
-    assert _nearest_extremes(tree, pts) == (idx.min(), idx.max())
+    _, idx = cKDTree(samples).query(pts)  # the reference: every point queried
+    assert _nearest_extremes(NearestPoints(samples), pts) == (idx.min(), idx.max())
     assert _wall_range(line, pts) == (d[idx.min()], d[idx.max()])

@@ -23,10 +23,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import shapely
 import shapely.affinity
-from scipy.spatial import cKDTree
 from shapely.geometry import LineString, MultiLineString, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import substring
+
+from proprioslam.evaluation.nearest import NearestPoints
 
 __all__ = [
     "MapMetrics",
@@ -133,7 +134,7 @@ class _BinnedPoints:
         self.subsample = pts[:: max(1, pts.shape[0] // 5000)]
 
 
-def _nearest_extremes(tree: cKDTree, pts: np.ndarray | _BinnedPoints) -> tuple[int, int]:
+def _nearest_extremes(tree: NearestPoints, pts: np.ndarray | _BinnedPoints) -> tuple[int, int]:
     """Smallest and largest index of the tree point nearest to any of ``pts``: the same as
     ``tree.query(pts)[1].min()`` and ``.max()``, without querying every point.
 
@@ -149,9 +150,7 @@ def _nearest_extremes(tree: cKDTree, pts: np.ndarray | _BinnedPoints) -> tuple[i
         pts = _BinnedPoints(pts)
     d_c, _ = tree.query(pts.centres)
     reach = d_c + 2.0 * (pts.cell * np.sqrt(0.5)) + 1e-12
-    near = tree.query_ball_point(pts.centres, reach)
-    bin_lo = np.array([min(ix) for ix in near])
-    bin_hi = np.array([max(ix) for ix in near])
+    bin_lo, bin_hi = tree.index_range_within(pts.centres, reach)  # never empty: reach >= d_c
     _, idx = tree.query(pts.subsample)  # bounds to beat
     best_lo, best_hi = int(idx.min()), int(idx.max())
     candidate = np.zeros(pts.nx * pts.ny, dtype=bool)
@@ -169,7 +168,7 @@ def _wall_range(
     """Arc-length range on ``wall`` of the points' projections (to within ``step``)."""
     d = np.linspace(0.0, wall.length, max(2, int(math.ceil(wall.length / step)) + 1))
     samples = _line_points(np.asarray(wall.coords), d)
-    i_lo, i_hi = _nearest_extremes(cKDTree(samples), pts)
+    i_lo, i_hi = _nearest_extremes(NearestPoints(samples), pts)
     return float(d[i_lo]), float(d[i_hi])
 
 
@@ -220,7 +219,7 @@ class _Truth:
     tube: Polygon
     traversed: Polygon
     walls: tuple[LineString, LineString]
-    wall_tree: cKDTree
+    wall_tree: NearestPoints
     traversed_wall_pts: np.ndarray
 
 
@@ -232,7 +231,7 @@ def _truth(left, right, body_points, cfg: MapMetricsConfig) -> _Truth:
         [_sample_line(lsub, cfg.sample_step_m), _sample_line(rsub, cfg.sample_step_m)]
     )
     shapely.prepare(trav)
-    return _Truth(tube_polygon(left, right), trav, walls, cKDTree(wall_pts), trav_wall_pts)
+    return _Truth(tube_polygon(left, right), trav, walls, NearestPoints(wall_pts), trav_wall_pts)
 
 
 def map_metrics(
@@ -271,7 +270,7 @@ def _map_metrics(
             exact = np.minimum(shapely.distance(walls[0], pts), shapely.distance(walls[1], pts))
             ok[unsure] = exact <= cfg.contact_tol_m
         precision = float(np.sum(ok)) / contacts.shape[0]
-        d_recall, _ = cKDTree(contacts).query(trav_wall_pts)
+        d_recall, _ = NearestPoints(contacts).query(trav_wall_pts)
         recall = float(np.mean(d_recall <= cfg.recall_radius_m))
     else:
         precision, recall = float("nan"), 0.0
@@ -280,7 +279,7 @@ def _map_metrics(
         _sample_line(outer_boundary(free), cfg.sample_step_m) if not free.is_empty else None
     )
     if boundary_pts is not None and boundary_pts.shape[0]:
-        d_cov, _ = cKDTree(boundary_pts).query(trav_wall_pts)
+        d_cov, _ = NearestPoints(boundary_pts).query(trav_wall_pts)
         coverage = float(np.mean(d_cov <= cfg.boundary_tol_m))
         d_dev, _ = wall_tree.query(boundary_pts)
         deviation = float(np.mean(d_dev > cfg.boundary_tol_m))

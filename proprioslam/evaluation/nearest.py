@@ -1,0 +1,148 @@
+"""Exact nearest-point queries in the plane on a uniform grid (what the map metrics need).
+
+Why not scipy's cKDTree: it was the last scipy import of `proprioslam map`, ~0.45 s of CPU at
+every start for a few nearest-sample queries on wall and boundary samples. The samples are
+spread along lines at millimetre to centimetre spacing, where a grid of buckets is as fast as
+a k-d tree, and a ring search over the buckets is exact: after ring ``r`` around the query's
+bucket, every point not yet seen is at least ``r`` buckets away. Buckets of 5 cm suit the
+metrics' queries, which lie within a tube width (~0.4 m, 8 rings) of the points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["NearestPoints"]
+
+_MAX_BUCKETS = 4_000_000  # a map spread over kilometres gets bigger buckets, not more
+BUCKET_M = 0.05
+
+
+class NearestPoints:
+    """Points ``(N, 2)`` bucketed once; `query` gives each query's nearest point exactly."""
+
+    def __init__(self, points: np.ndarray, bucket: float = BUCKET_M) -> None:
+        pts = np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2))
+        if pts.shape[0] == 0:
+            raise ValueError("NearestPoints needs at least one point")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("NearestPoints needs finite points")
+        self.points = pts
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        span = np.maximum(hi - lo, 1e-9)
+        if not (math.isfinite(bucket) and bucket > 0):
+            raise ValueError(f"bucket must be > 0, got {bucket!r}")
+        bucket = max(float(bucket), math.sqrt(span[0] * span[1] / _MAX_BUCKETS))
+        self.bucket = bucket
+        self.lo = lo
+        self.nx, self.ny = (np.floor(span / bucket).astype(np.int64) + 1).tolist()
+        ix = np.minimum(((pts[:, 0] - lo[0]) / bucket).astype(np.int64), self.nx - 1)
+        iy = np.minimum(((pts[:, 1] - lo[1]) / bucket).astype(np.int64), self.ny - 1)
+        key = ix * self.ny + iy
+        self.order = np.argsort(key, kind="stable")
+        # dense bucket table: the points of bucket k are order[start[k]:start[k + 1]]
+        self.start = np.searchsorted(key[self.order], np.arange(self.nx * self.ny + 1))
+
+    def _args(self):
+        return (
+            self.points,
+            self.order,
+            self.start,
+            self.lo,
+            self.bucket,
+            self.nx,
+            self.ny,
+        )
+
+    def query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance to and index of the nearest point, for every query ``(M, 2)``.
+
+        Like ``cKDTree(points).query(queries)`` (ties between equidistant points may pick
+        another of them).
+        """
+        q = np.ascontiguousarray(np.asarray(queries, dtype=float).reshape(-1, 2))
+        if not np.all(np.isfinite(q)):
+            raise ValueError("NearestPoints.query needs finite queries")
+        return _query(q, *self._args())
+
+    def index_range_within(
+        self, queries: np.ndarray, radius: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest and largest index of the points within ``radius`` of each query (-1, -1
+        where there is none): ``min`` and ``max`` of ``cKDTree.query_ball_point``'s lists."""
+        q = np.ascontiguousarray(np.asarray(queries, dtype=float).reshape(-1, 2))
+        r = np.broadcast_to(np.asarray(radius, dtype=float), (q.shape[0],)).copy()
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
+            raise ValueError("NearestPoints.index_range_within needs finite input")
+        return _index_range(q, r, *self._args())
+
+
+@njit(cache=True)
+def _bucket_of(x, lo, bucket, n):
+    """Bucket index of coordinate ``x`` (may lie outside 0..n-1 for queries)."""
+    return int(np.floor((x - lo) / bucket)) if n > 0 else 0
+
+
+@njit(cache=True)
+def _query(q, pts, order, start, lo, bucket, nx, ny):
+    m = q.shape[0]
+    dist = np.empty(m)
+    index = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        qx, qy = q[i, 0], q[i, 1]
+        cx = _bucket_of(qx, lo[0], bucket, nx)
+        cy = _bucket_of(qy, lo[1], bucket, ny)
+        # rings that can hold buckets of the grid: from the grid's nearest to its farthest
+        r0 = max(0, -cx, cx - (nx - 1), -cy, cy - (ny - 1))
+        r_max = max(abs(cx), abs(cx - (nx - 1)), abs(cy), abs(cy - (ny - 1)))
+        best, best_j = np.inf, -1
+        for r in range(r0, r_max + 1):
+            for bx in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
+                edge_x = bx == cx - r or bx == cx + r
+                step = 1 if edge_x else 2 * r  # inside columns: only the ring's two rows
+                by = cy - r
+                while by <= cy + r:
+                    if 0 <= by < ny:
+                        k = bx * ny + by
+                        for s in range(start[k], start[k + 1]):
+                            j = order[s]
+                            dx, dy = pts[j, 0] - qx, pts[j, 1] - qy
+                            d2 = dx * dx + dy * dy
+                            if d2 < best or (d2 == best and j < best_j):
+                                best, best_j = d2, j
+                    by += step if step > 0 else 1
+            # every point in a farther ring is at least r buckets away
+            if best_j >= 0 and math.sqrt(best) <= r * bucket:
+                break
+        dist[i] = math.sqrt(best)
+        index[i] = best_j
+    return dist, index
+
+
+@njit(cache=True)
+def _index_range(q, radius, pts, order, start, lo, bucket, nx, ny):
+    m = q.shape[0]
+    lo_idx = np.full(m, -1, dtype=np.int64)
+    hi_idx = np.full(m, -1, dtype=np.int64)
+    for i in range(m):
+        qx, qy, rad = q[i, 0], q[i, 1], radius[i]
+        r2 = rad * rad
+        bx0 = max(_bucket_of(qx - rad, lo[0], bucket, nx), 0)
+        bx1 = min(_bucket_of(qx + rad, lo[0], bucket, nx), nx - 1)
+        by0 = max(_bucket_of(qy - rad, lo[1], bucket, ny), 0)
+        by1 = min(_bucket_of(qy + rad, lo[1], bucket, ny), ny - 1)
+        for bx in range(bx0, bx1 + 1):
+            for by in range(by0, by1 + 1):
+                k = bx * ny + by
+                for s in range(start[k], start[k + 1]):
+                    j = order[s]
+                    dx, dy = pts[j, 0] - qx, pts[j, 1] - qy
+                    if dx * dx + dy * dy <= r2:
+                        if lo_idx[i] < 0 or j < lo_idx[i]:
+                            lo_idx[i] = j
+                        if j > hi_idx[i]:
+                            hi_idx[i] = j
+    return lo_idx, hi_idx
