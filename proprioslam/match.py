@@ -321,6 +321,136 @@ def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compile
     return foot, foot_arc, normal
 
 
+@njit(cache=True)
+def _evaluate_kernel(
+    pts0, u0, arc, length, total, last, on_b, swap, end_idx, frac, n, xi
+):  # pragma: no cover - compiled; _Problem._evaluate_numpy is the reference
+    """``_Problem.evaluate``'s residuals and Jacobian, one row (curve) and sample at a time."""
+    rows, n_pts = pts0.shape[0], pts0.shape[1]
+    k = frac.shape[0]
+    c, s = math.cos(xi[2]), math.sin(xi[2])
+    tx, ty = xi[0], xi[1]
+    pts = pts0.copy()
+    u = u0.copy()
+    for i in range(rows):
+        if on_b[i]:
+            for j in range(n_pts):
+                x, y = pts0[i, j, 0], pts0[i, j, 1]
+                pts[i, j, 0] = c * x - s * y + tx
+                pts[i, j, 1] = s * x + c * y + ty
+            for j in range(n_pts - 1):
+                x, y = u0[i, j, 0], u0[i, j, 1]
+                u[i, j, 0] = c * x - s * y
+                u[i, j, 1] = s * x + c * y
+    # findSections: each row's arc closest to the other curve's end point.
+    ends = np.empty((rows, 1, 2))
+    for i in range(rows):
+        ends[i, 0, 0] = pts[swap[i], end_idx[i], 0]
+        ends[i, 0, 1] = pts[swap[i], end_idx[i], 1]
+    _, arc_end2, n_end = _closest_kernel(ends, pts, u, arc, length, np.zeros(rows), total)
+    arc_end = arc_end2[:, 0]
+    d_bound = np.zeros((rows, 3))
+    for i in range(rows):
+        ux, uy = n_end[i, 0, 1], -n_end[i, 0, 0]
+        lx, ly = ends[i, 0, 0] - tx, ends[i, 0, 1] - ty
+        if arc_end[i] > 1e-12 and arc_end[i] < total[i] - 1e-12:
+            sg = 1.0 if on_b[swap[i]] else -1.0
+            d_bound[i, 0] = ux * sg
+            d_bound[i, 1] = uy * sg
+            d_bound[i, 2] = (lx * uy - ly * ux) * sg
+    s0 = np.zeros(rows)
+    s1 = np.empty(rows)
+    for i in range(n):
+        s1[i] = arc_end[i]  # front section [0, b1]
+        s0[n + i] = arc_end[n + i]  # back section [a2, end]
+        s1[n + i] = total[n + i]
+    # uniformPoints: k samples per section, in a's frame.
+    s_samp = np.empty((rows, k))
+    samples = np.empty((rows, k, 2))
+    u_s = np.empty((rows, k, 2))
+    for i in range(rows):
+        row_arc = arc[i, : last[i] + 1]
+        for m in range(k):
+            sm = s0[i] + (s1[i] - s0[i]) * frac[m]
+            s_samp[i, m] = sm
+            if sm <= 0.0:
+                px, py = pts0[i, 0, 0], pts0[i, 0, 1]
+            elif sm >= total[i]:
+                px, py = pts0[i, last[i], 0], pts0[i, last[i], 1]
+            else:
+                j = np.searchsorted(row_arc, sm, "right") - 1
+                f = (sm - row_arc[j]) / (row_arc[j + 1] - row_arc[j])
+                px = pts0[i, j, 0] + f * (pts0[i, j + 1, 0] - pts0[i, j, 0])
+                py = pts0[i, j, 1] + f * (pts0[i, j + 1, 1] - pts0[i, j, 1])
+            jt = np.searchsorted(arc[i], sm, "right") - 1
+            jt = min(max(jt, 0), last[i] - 1)
+            if on_b[i]:
+                samples[i, m, 0] = c * px - s * py + tx
+                samples[i, m, 1] = s * px + c * py + ty
+            else:
+                samples[i, m, 0] = px
+                samples[i, m, 1] = py
+            u_s[i, m, 0] = u[i, jt, 0]
+            u_s[i, m, 1] = u[i, jt, 1]
+    # closest: each section's samples against the other curve's section.
+    o_pts = np.empty_like(pts)
+    o_u = np.empty_like(u)
+    o_arc = np.empty_like(arc)
+    o_len = np.empty_like(length)
+    o_s0 = np.empty(rows)
+    o_s1 = np.empty(rows)
+    for i in range(rows):
+        o = swap[i]
+        o_pts[i] = pts[o]
+        o_u[i] = u[o]
+        o_arc[i] = arc[o]
+        o_len[i] = length[o]
+        o_s0[i] = s0[o]
+        o_s1[i] = s1[o]
+    foot, foot_arc, normal = _closest_kernel(samples, o_pts, o_u, o_arc, o_len, o_s0, o_s1)
+    r = np.empty((rows, k))
+    jac = np.empty((rows, k, 3))
+    e = np.empty((rows, k, 2))
+    moving = np.empty((rows, k, 2))
+    for i in range(rows):
+        o = swap[i]
+        sign = 1.0 if on_b[i] else -1.0
+        for m in range(k):
+            vx = samples[i, m, 0] - foot[i, m, 0]
+            vy = samples[i, m, 1] - foot[i, m, 1]
+            nx, ny = normal[i, m, 0], normal[i, m, 1]
+            d = math.hypot(vx, vy)
+            side = -1.0 if vx * nx + vy * ny < 0.0 else 1.0
+            r[i, m] = side * d
+            if d > 1e-12:
+                ex, ey = vx / d * side, vy / d * side
+            else:
+                ex, ey = nx, ny
+            e[i, m, 0], e[i, m, 1] = ex, ey
+            if on_b[i]:
+                mx, my = samples[i, m, 0] - tx, samples[i, m, 1] - ty
+            else:
+                mx, my = foot[i, m, 0] - tx, foot[i, m, 1] - ty
+            moving[i, m, 0], moving[i, m, 1] = mx, my
+            j0, j1, j2 = ex * sign, ey * sign, (mx * ey - my * ex) * sign
+            share = frac[m] if i < n else 1.0 - frac[m]
+            slide = (ex * u_s[i, m, 0] + ey * u_s[i, m, 1]) * share
+            j0 += slide * d_bound[i, 0]
+            j1 += slide * d_bound[i, 1]
+            j2 += slide * d_bound[i, 2]
+            if i < n:
+                clamped = abs(foot_arc[i, m] - s0[o]) < 1e-12
+            else:
+                clamped = abs(foot_arc[i, m] - s1[o]) < 1e-12
+            if clamped:
+                along = ex * ny - ey * nx  # e . (n_y, -n_x), the foot's tangent
+                j0 -= along * d_bound[o, 0]
+                j1 -= along * d_bound[o, 1]
+                j2 -= along * d_bound[o, 2]
+            jac[i, m, 0], jac[i, m, 1], jac[i, m, 2] = j0, j1, j2
+    return r, jac, s1 - s0, foot_arc, moving, e, s_samp
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b (z component) = b . J a: the rate of b . p when p turns about the origin."""
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
@@ -361,6 +491,24 @@ class _Problem:
         if key == self._key:
             return self._val
         self.n_evals += 1
+        st, n, k = self.stack, self.n, self.k
+        r, jac, lengths, foot_arc, moving, e, s_samp = _evaluate_kernel(
+            st.pts, st.u, st.arc, st.length, st.total, st.last, self.on_b, self.swap,
+            self.end_idx, self.frac, n, xi,
+        )  # fmt: skip
+        c, s = math.cos(xi[2]), math.sin(xi[2])
+        rot = np.array([[c, -s], [s, c]])
+        sign = np.where(self.on_b, 1.0, -1.0)[:, None]
+        w = np.repeat(lengths / (2.0 * k), k)
+        val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
+        self._key, self._val = key, val
+        self._aux = (foot_arc, moving, sign, rot, e)
+        self._s_samp = s_samp
+        return val
+
+    def _evaluate_numpy(self, xi: np.ndarray):
+        """``evaluate`` in numpy, the readable reference of the compiled kernel (tests)."""
+        xi = np.asarray(xi, dtype=float)
         st, n, k = self.stack, self.n, self.k
         t = xi[:2]
         c, s = math.cos(xi[2]), math.sin(xi[2])
@@ -422,11 +570,7 @@ class _Problem:
         # directions of one pair measure the same overlap, hence the half.
         lengths = s1 - s0
         w = np.repeat(lengths / (2.0 * k), k)
-        val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
-        self._key, self._val = key, val
-        self._aux = (foot_arc, moving, sign, rot, e)
-        self._s_samp = s_samp
-        return val
+        return r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()), foot_arc, moving, e, s_samp
 
     def smoothed_jacobian(self, xi: np.ndarray, h: float) -> np.ndarray:
         """The Jacobian with each foot's normal taken over a chord of +-h along its curve.
