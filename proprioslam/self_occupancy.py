@@ -352,7 +352,9 @@ def union_footprints(
     on polygons deep inside the free space. Cells wholly inside some footprint are merged as
     row strips first, footprints wholly inside those cells are skipped (see
     `_interior_cells`), and only the strips and the remaining footprints near the free
-    space's edges go to GEOS: the same set, at a fraction of the cost.
+    space's edges go to GEOS; of those, the ones whose boundary lies in what the others
+    cover (`_boundary_covered`) are added only where a covers check finds the union of the
+    others missing them. The same set, at a fraction of the cost.
 
     ``band`` > 0 also skips a footprint whose part deeper than ``band`` inside it lies in
     covered cells. What it alone covered lies within ``band`` of that deeper part, which
@@ -390,8 +392,8 @@ def union_footprints(
     # Footprints whose whole boundary lies in covered cells or in other footprints are
     # merged last, and only if the union of the others does not already cover them (a hole
     # of the others inside one of them, or a gap between boundary samples): exact, and GEOS
-    # merges a third of the polygons (most footprints near the edges add no edge of the
-    # union: 6.4k of 9.5k on a 20 m run)
+    # merges a third of the polygons (on a 20 m run 6.4k of the 9.5k near the edges are set
+    # aside, 236 of them re-added; only ~1.9k of the 9.5k have an edge on the union)
     inner = _boundary_covered(rest_corners, covered, lo, cell)
     union = shapely.union(
         shapely.union_all(strips), shapely.union_all(shapely.polygons(rest_corners[~inner]))
