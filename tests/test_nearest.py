@@ -59,3 +59,16 @@ def test_bad_input_fails_clearly():
     one = NearestPoints(np.array([[1.0, 2.0]]))
     d, i = one.query(np.array([[4.0, 6.0]]))
     assert d[0] == pytest.approx(5.0) and i[0] == 0
+
+
+def test_bounded_query_equals_cKDTree_upper_bound():
+    pts = _wall_like(3, 2000)
+    rng = np.random.default_rng(33)
+    queries = np.concatenate([pts[:100] + rng.normal(0, 0.05, (100, 2)), [[500.0, -400.0]]])
+    for bound in (0.01, 0.05, 0.3):
+        d, i = NearestPoints(pts).query(queries, max_distance=bound)
+        want_d, want_i = cKDTree(pts).query(queries)
+        inside = want_d <= bound
+        assert np.allclose(d[inside], want_d[inside], rtol=0, atol=1e-12)
+        assert np.all(np.isinf(d[~inside])) and np.all(i[~inside] == len(pts))
+    assert np.isinf(NearestPoints(pts).query(queries[-1:], 1.0)[0][0])  # far away: no search

@@ -260,7 +260,11 @@ def _map_metrics(
     outside = free.difference(truth.tube).area
 
     if contacts.shape[0]:
-        d_contact, _ = wall_tree.query(contacts)
+        # distances only matter up to the tolerances: a bounded search (inf beyond) stays
+        # fast for a raw map that drifted metres from the walls
+        d_contact, _ = wall_tree.query(
+            contacts, max_distance=cfg.contact_tol_m + 0.5 * cfg.sample_step_m + 1e-9
+        )
         # the sampled wall is within step/2 of the true one (d_true <= d_sampled <=
         # d_true + step/2): only contacts in between need the exact distance to the lines
         ok = d_contact <= cfg.contact_tol_m
@@ -270,7 +274,7 @@ def _map_metrics(
             exact = np.minimum(shapely.distance(walls[0], pts), shapely.distance(walls[1], pts))
             ok[unsure] = exact <= cfg.contact_tol_m
         precision = float(np.sum(ok)) / contacts.shape[0]
-        d_recall, _ = NearestPoints(contacts).query(trav_wall_pts)
+        d_recall, _ = NearestPoints(contacts).query(trav_wall_pts, cfg.recall_radius_m)
         recall = float(np.mean(d_recall <= cfg.recall_radius_m))
     else:
         precision, recall = float("nan"), 0.0
@@ -279,9 +283,9 @@ def _map_metrics(
         _sample_line(outer_boundary(free), cfg.sample_step_m) if not free.is_empty else None
     )
     if boundary_pts is not None and boundary_pts.shape[0]:
-        d_cov, _ = NearestPoints(boundary_pts).query(trav_wall_pts)
+        d_cov, _ = NearestPoints(boundary_pts).query(trav_wall_pts, cfg.boundary_tol_m)
         coverage = float(np.mean(d_cov <= cfg.boundary_tol_m))
-        d_dev, _ = wall_tree.query(boundary_pts)
+        d_dev, _ = wall_tree.query(boundary_pts, cfg.boundary_tol_m)
         deviation = float(np.mean(d_dev > cfg.boundary_tol_m))
     else:
         coverage, deviation = 0.0, float("nan")

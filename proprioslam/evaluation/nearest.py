@@ -57,16 +57,23 @@ class NearestPoints:
             self.ny,
         )
 
-    def query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def query(
+        self, queries: np.ndarray, max_distance: float = np.inf
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Distance to and index of the nearest point, for every query ``(M, 2)``.
 
-        Like ``cKDTree(points).query(queries)`` (ties between equidistant points may pick
-        another of them).
+        Like ``cKDTree(points).query(queries, distance_upper_bound=max_distance)``: a query
+        with no point within ``max_distance`` gets distance inf and index N (ties between
+        equidistant points may pick another of them). Why the bound: the search visits
+        (distance / bucket)^2 buckets, so a far query (a diverged raw map) must say how far
+        is far enough.
         """
         q = np.ascontiguousarray(np.asarray(queries, dtype=float).reshape(-1, 2))
         if not np.all(np.isfinite(q)):
             raise ValueError("NearestPoints.query needs finite queries")
-        return _query(q, *self._args())
+        if not max_distance > 0:
+            raise ValueError(f"max_distance must be > 0, got {max_distance!r}")
+        return _query(q, float(max_distance), *self._args())
 
     def index_range_within(
         self, queries: np.ndarray, radius: np.ndarray | float
@@ -87,7 +94,7 @@ def _bucket_of(x, lo, bucket, n):
 
 
 @njit(cache=True)
-def _query(q, pts, order, start, lo, bucket, nx, ny):
+def _query(q, max_distance, pts, order, start, lo, bucket, nx, ny):
     m = q.shape[0]
     dist = np.empty(m)
     index = np.empty(m, dtype=np.int64)
@@ -98,6 +105,8 @@ def _query(q, pts, order, start, lo, bucket, nx, ny):
         # rings that can hold buckets of the grid: from the grid's nearest to its farthest
         r0 = max(0, -cx, cx - (nx - 1), -cy, cy - (ny - 1))
         r_max = max(abs(cx), abs(cx - (nx - 1)), abs(cy), abs(cy - (ny - 1)))
+        if max_distance < np.inf:  # buckets beyond ring r lie at least r buckets away
+            r_max = min(r_max, int(max_distance / bucket) + 1)
         best, best_j = np.inf, -1
         for r in range(r0, r_max + 1):
             for bx in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
@@ -117,8 +126,11 @@ def _query(q, pts, order, start, lo, bucket, nx, ny):
             # every point in a farther ring is at least r buckets away
             if best_j >= 0 and math.sqrt(best) <= r * bucket:
                 break
-        dist[i] = math.sqrt(best)
-        index[i] = best_j
+        d = math.sqrt(best)
+        if best_j < 0 or d > max_distance:
+            dist[i], index[i] = np.inf, pts.shape[0]
+        else:
+            dist[i], index[i] = d, best_j
     return dist, index
 
 
