@@ -174,6 +174,9 @@ def sim_metadata(sim: SimConfig, n_joints: int | None = None) -> dict:
         with contextlib.suppress(md.PackageNotFoundError):
             versions[pkg] = md.version(pkg)
     record = {**sim.to_dict(), "versions": versions, "python": sys.version.split()[0]}
+    # How the physics was stepped (session 3: one stepSimulation of numSubSteps per control
+    # tick, floor friction held over the tick; logs without this key stepped every dt).
+    record["stepping"] = "per_tick_substeps"
     if n_joints is not None and sim.joint_bias_std_deg > 0:
         bias = np.degrees(joint_bias(sim, n_joints))
         record["joint_bias_per_joint_deg"] = [round(float(b), 9) for b in bias]

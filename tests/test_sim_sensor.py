@@ -74,6 +74,7 @@ def test_sim_metadata_records_the_drawn_per_joint_bias() -> None:
         meta["joint_bias_per_joint_deg"], np.degrees(joint_bias(cfg, 39)), atol=1e-8
     )
     assert "joint_bias_per_joint_deg" not in sim_metadata(SimConfig(), 39)  # exact by default
+    assert meta["stepping"] == "per_tick_substeps"  # provenance: how the physics was stepped
 
 
 def test_recorded_log_carries_the_per_joint_bias_it_applied(tmp_path) -> None:
