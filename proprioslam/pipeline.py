@@ -208,10 +208,10 @@ def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
     """
     fit_ok = {(m.i, m.j): m for m in matches if m.accepted or m.odometry_rejected}
     taken = 0
-    for (a, b), m_ab in list(fit_ok.items()):
-        for (b2, c), m_bc in list(fit_ok.items()):
-            m_ac = fit_ok.get((a, c)) if b2 == b else None
-            if m_ac is None:
+    for (a, b), m_ab in fit_ok.items():
+        for (b2, c), m_bc in fit_ok.items():
+            m_ac = fit_ok.get((a, c))
+            if b2 != b or m_ac is None:
                 continue
             trio = (m_ab, m_bc, m_ac)
             if not any(m.odometry_rejected and not m.accepted for m in trio):
