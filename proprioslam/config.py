@@ -39,6 +39,16 @@ class GraphConfig:
     prior_sigma_xy: float = 1e-4
     prior_sigma_theta: float = 1e-5
 
+    def __post_init__(self) -> None:
+        from proprioslam.pose_graph import ROBUST_KERNELS
+
+        if self.method not in ("lm", "isam2"):
+            raise ValueError(f"unknown graph method {self.method!r}: 'lm' or 'isam2'")
+        if self.robust is not None and self.robust not in ROBUST_KERNELS:
+            raise ValueError(
+                f"unknown robust kernel {self.robust!r}: null or one of {', '.join(ROBUST_KERNELS)}"
+            )
+
 
 @dataclass
 class MapConfig:

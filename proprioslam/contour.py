@@ -64,6 +64,18 @@ class ContourConfig:
     spacing_m: float = 0.02  # spacing of the dense polylines
     body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes
 
+    def __post_init__(self) -> None:
+        # A config file's typo must fail when the config is read, in one line, not mid-run.
+        for name, allowed in (
+            ("apex", ("spline", "corners")),
+            ("centre", ("inflections", "midpoints")),
+            ("walls", ("offset", "spline")),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValueError(
+                    f"unknown contour {name} {getattr(self, name)!r}: one of {', '.join(allowed)}"
+                )
+
 
 @dataclass
 class Contours:

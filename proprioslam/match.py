@@ -115,6 +115,10 @@ class MatchConfig:
     # is known to this much (m); see _with_rotation_centre_error (0: off).
     rotation_centre_sigma_m: float = 0.5
 
+    def __post_init__(self) -> None:
+        if self.optimiser not in ("lsq", "nelder-mead"):
+            raise ValueError(f"unknown match optimiser {self.optimiser!r}: 'lsq' or 'nelder-mead'")
+
 
 @dataclass
 class Match:

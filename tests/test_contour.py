@@ -167,4 +167,4 @@ def test_wall_model_spline_is_the_papers_contour():
     c = extract_contours(p.q, robot, ContourConfig(walls="spline"))
     assert np.array_equal(c.peaks, fit_contour(f.peak_points, ContourConfig().spacing_m))
     with pytest.raises(ValueError, match="walls"):
-        extract_contours(p.q, robot, ContourConfig(walls="bezier"))
+        ContourConfig(walls="bezier")

@@ -96,6 +96,26 @@ def test_config_rejects_unknown_keys(tmp_path: Path) -> None:
     assert MapConfig.from_dict(MapConfig().to_dict()) == MapConfig()
 
 
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ("contour", "walls"),
+        ("contour", "centre"),
+        ("contour", "apex"),
+        ("match", "optimiser"),
+        ("graph", "method"),
+        ("graph", "robust"),
+    ],
+)
+def test_config_refuses_an_unknown_choice_when_read(tmp_path: Path, section: str, key: str) -> None:
+    """A typo in a choice fails at load time with one line, not in the middle of a run."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'[{section}]\n{key} = "bogus"\n')
+    with pytest.raises(ConfigError, match=f"bad value in \\[{section}\\].*bogus") as exc:
+        load_config(bad)
+    assert "\n" not in str(exc.value)
+
+
 # ------------------------------------------------------------------ the bundled log
 @pytest.fixture(scope="module")
 def demo_outputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
