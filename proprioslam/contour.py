@@ -35,6 +35,7 @@ __all__ = [
     "SinusoidFeatures",
     "extract_contours",
     "find_sinusoid_features",
+    "end_condition",
     "fit_contour",
     "offset_contour",
 ]
@@ -280,6 +281,13 @@ def find_sinusoid_features(
     return SinusoidFeatures(peak_pts, trough_pts, infl_pts, peak_idx, trough_idx, infl_idx)
 
 
+def end_condition(n_points: int) -> str:
+    """The contours' spline end condition: not-a-knot (no forced straight ends) from 4
+    control points, natural below. One rule, so that every spline of a contour (and the
+    match's control-point basis, which must reproduce them) ends the same way."""
+    return "natural" if n_points < 4 else "not-a-knot"
+
+
 def fit_contour(points: np.ndarray, spacing: float) -> np.ndarray:
     """Cubic spline through control points (chord-length parameter), as a dense polyline."""
     points = np.asarray(points, dtype=float)
@@ -293,8 +301,7 @@ def fit_contour(points: np.ndarray, spacing: float) -> np.ndarray:
     uu = np.union1d(np.linspace(0.0, u[-1], n), u)  # the polyline passes the control points
     if len(points) == 2:
         return points[0] + (points[1] - points[0]) * (uu / u[-1])[:, None]
-    bc = "natural" if len(points) < 4 else "not-a-knot"  # not-a-knot: no forced straight ends
-    return CubicSpline(u, points, bc_type=bc)(uu)
+    return CubicSpline(u, points, bc_type=end_condition(len(points)))(uu)
 
 
 def offset_contour(centre: np.ndarray, points: np.ndarray, spacing: float = 0.02) -> np.ndarray:
@@ -333,7 +340,7 @@ def offset_contour(centre: np.ndarray, points: np.ndarray, spacing: float = 0.02
     if len(points) == 2:
         offset = lambda s: np.interp(s, s_k, d_k)  # noqa: E731
     else:
-        offset = CubicSpline(s_k, d_k, bc_type="natural" if len(points) < 4 else "not-a-knot")
+        offset = CubicSpline(s_k, d_k, bc_type=end_condition(len(points)))
     # Vertex normals of the centreline (mean of the adjacent segments' directions).
     tv = np.vstack([u[:1], u[:-1] + u[1:], u[-1:]])
     tv /= np.hypot(tv[:, 0], tv[:, 1])[:, None]

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from proprioslam.contour import Contours, CubicSpline
+from proprioslam.contour import Contours, CubicSpline, end_condition
 from proprioslam.robot import relative, transform_points, wrap_angle
 
 __all__ = [
@@ -829,8 +829,7 @@ def control_point_basis(
     if m == 2:
         basis = np.c_[1.0 - uu / u[-1], uu / u[-1]]
     else:
-        bc = "natural" if m < 4 else "not-a-knot"
-        basis = CubicSpline(u, np.eye(m), bc_type=bc)(uu)
+        basis = CubicSpline(u, np.eye(m), bc_type=end_condition(m))(uu)
     curve = basis @ points
     if max(np.hypot(*(curve[0] - poly[0])), np.hypot(*(curve[-1] - poly[-1]))) > 1e-3:
         return None
