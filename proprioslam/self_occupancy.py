@@ -9,7 +9,11 @@ per node, not a recomputation from joint angles (the paper's reason for keeping 
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -200,20 +204,47 @@ INTERIOR_CELL_M = 0.01  # cell of the interior raster in `union_footprints` (spe
 _MAX_CELLS = 4e6  # raster size cap (memory): a wider map gets coarser cells
 
 
+def _corner_min(corners: np.ndarray) -> np.ndarray:
+    """Per footprint ``(F, 4, 2)``, the lowest x and y of its corners ``(F, 2)``.
+
+    Why: ``corners.min(axis=1)`` reduces a short strided axis, ~5x slower than three
+    element-wise minimums of contiguous ``(F, 2)`` slices; min and max are exact in any order.
+    """
+    return np.minimum(
+        np.minimum(corners[:, 0], corners[:, 1]), np.minimum(corners[:, 2], corners[:, 3])
+    )
+
+
+def _corner_max(corners: np.ndarray) -> np.ndarray:
+    """Per footprint ``(F, 4, 2)``, the highest x and y of its corners ``(F, 2)``."""
+    return np.maximum(
+        np.maximum(corners[:, 0], corners[:, 1]), np.maximum(corners[:, 2], corners[:, 3])
+    )
+
+
+def _norm2(e: np.ndarray) -> np.ndarray:
+    """Length of each row of ``(F, 2)``: what ``np.linalg.norm(e, axis=1)`` gives, bit for
+    bit (the same two products, one sum, one square root), without its reduction."""
+    return np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
+
+
 def _rectangles(corners: np.ndarray):
     """Centre, unit axes and half-extents of footprint rectangles ``(F, 4, 2)``, and which
     footprints really are rectangles (anything else is never taken as covering a cell)."""
-    ctr = corners.mean(axis=1)
-    e_u = corners[:, 0] - corners[:, 1]  # front-left minus back-left: along the segment
-    e_v = corners[:, 1] - corners[:, 2]  # back-left minus back-right: across it
-    len_u = np.linalg.norm(e_u, axis=1)
-    len_v = np.linalg.norm(e_v, axis=1)
-    tol = 1e-9 * np.maximum(1.0, np.abs(corners).max(axis=(1, 2)))
+    c0, c1, c2, c3 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+    ctr = (((c0 + c1) + c2) + c3) / 4.0  # = corners.mean(axis=1), same order of sums
+    e_u = c0 - c1  # front-left minus back-left: along the segment
+    e_v = c1 - c2  # back-left minus back-right: across it
+    len_u = _norm2(e_u)
+    len_v = _norm2(e_v)
+    big = _corner_max(np.abs(corners))
+    tol = 1e-9 * np.maximum(1.0, np.maximum(big[:, 0], big[:, 1]))
+    dot = e_u[:, 0] * e_v[:, 0] + e_u[:, 1] * e_v[:, 1]
     rect = (
         (len_u > 0)
         & (len_v > 0)
-        & (np.abs(np.einsum("ij,ij->i", e_u, e_v)) <= tol * (len_u + len_v))  # square corner
-        & (np.linalg.norm(corners[:, 3] - corners[:, 2] - e_u, axis=1) <= tol)  # parallelogram
+        & (np.abs(dot) <= tol * (len_u + len_v))  # square corner
+        & (_norm2(c3 - c2 - e_u) <= tol)  # parallelogram
     )
     safe_u, safe_v = np.where(rect, len_u, 1.0), np.where(rect, len_v, 1.0)
     return ctr, e_u / safe_u[:, None], e_v / safe_v[:, None], 0.5 * len_u, 0.5 * len_v, rect
@@ -248,7 +279,8 @@ def _line_interval(cx, cy, ux, uy, vx, vy, half_u, half_v, y):
 def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny, band):
     """The two scanline passes of `_interior_cells` (compiled: one loop over footprints and
     their rows of cells, instead of (footprints x rows) temporaries and a dense difference
-    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool)``. ``band``
+    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool, runs (R, 3))``,
+    runs being the covered cells as row strips (row, first column, column past the last). ``band``
     shrinks the footprint for the redundancy test only (see `union_footprints`)."""
     n = ctr.shape[0]
     h = 0.5 * cell
@@ -276,11 +308,28 @@ def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny, band):
             for c in range(int(c0), int(c1) + 1):
                 covered[r, c] = True
     prefix = np.zeros((ny, nx + 1), dtype=np.int32)
+    n_runs = 0
     for r in range(ny):
         acc = 0
         for c in range(nx):
             acc += covered[r, c]
             prefix[r, c + 1] = acc
+            if covered[r, c] and (c == 0 or not covered[r, c - 1]):
+                n_runs += 1
+    # the covered cells as runs along rows, row-major: (row, first column, column past last)
+    runs = np.empty((n_runs, 3), dtype=np.int64)
+    k = 0
+    for r in range(ny):
+        c = 0
+        while c < nx:
+            if covered[r, c]:
+                c0 = c
+                while c < nx and covered[r, c]:
+                    c += 1
+                runs[k, 0], runs[k, 1], runs[k, 2] = r, c0, c
+                k += 1
+            else:
+                c += 1
     redundant = np.zeros(n, dtype=np.bool_)
     for f in range(n):
         if not rect[f] or a[f] <= band or b[f] <= band:  # nothing left inside the band
@@ -316,7 +365,7 @@ def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny, band):
                 inside = False
                 break
         redundant[f] = inside
-    return covered, redundant
+    return covered, redundant, runs
 
 
 def _interior_cells(corners: np.ndarray, cell: float, band: float = 0.0):
@@ -333,14 +382,27 @@ def _interior_cells(corners: np.ndarray, cell: float, band: float = 0.0):
     grows with the footprints' extent in cells, not its square. ``band`` > 0 runs the
     redundancy test on each footprint shrunk by ``band`` (see `union_footprints`).
     """
-    ctr, u, v, a, b, rect = _rectangles(corners)
-    lo = corners.min(axis=(0, 1)) - 2.0 * cell
-    nx, ny = (np.floor((corners.max(axis=(0, 1)) - lo) / cell).astype(np.int64) + 3).tolist()
-    box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
-    covered, redundant = _scan_cells(
+    covered, lo, redundant, _ = _interior(corners, cell, band, _footprint_geometry(corners))
+    return covered, lo, redundant
+
+
+def _footprint_geometry(corners: np.ndarray) -> tuple:
+    """`_rectangles` of the footprints and their bounding boxes ``(F, 2)`` low and high:
+    computed once per union and shared by the raster and the boundary test (row-wise, so a
+    subset of footprints takes the same rows)."""
+    return (*_rectangles(corners), _corner_min(corners), _corner_max(corners))
+
+
+def _interior(corners: np.ndarray, cell: float, band: float, geom: tuple):
+    """`_interior_cells` with the footprints' `_footprint_geometry`, plus the covered
+    cells as row runs ``(R, 3)`` (row, first column, column past the last), row-major."""
+    ctr, u, v, a, b, rect, box_lo, box_hi = geom
+    lo = box_lo.min(axis=0) - 2.0 * cell
+    nx, ny = (np.floor((box_hi.max(axis=0) - lo) / cell).astype(np.int64) + 3).tolist()
+    covered, redundant, runs = _scan_cells(
         ctr, u, v, a, b, rect, box_lo, box_hi, lo, float(cell), int(nx), int(ny), float(band)
     )
-    return covered, lo, redundant
+    return covered, lo, redundant, runs
 
 
 def union_footprints(
@@ -367,14 +429,11 @@ def union_footprints(
         return shapely.Polygon()
     if cell <= 0 or corners.shape[0] < 64 or not np.all(np.isfinite(corners)):
         return shapely.union_all(shapely.polygons(corners))
-    span = corners.max(axis=(0, 1)) - corners.min(axis=(0, 1))
+    geom = _footprint_geometry(corners)
+    span = geom[7].max(axis=0) - geom[6].min(axis=0)
     cell = max(cell, float(np.sqrt(span[0] * span[1] / _MAX_CELLS)))  # a spread-out map
-    covered, lo, redundant = _interior_cells(corners, cell, band)
-    padded = np.zeros((covered.shape[0], covered.shape[1] + 2), dtype=np.int8)
-    padded[:, 1:-1] = covered
-    step = np.diff(padded, axis=1)
-    rows, start = np.nonzero(step == 1)  # row-major order: starts and ends pair up
-    _, stop = np.nonzero(step == -1)
+    covered, lo, redundant, runs = _interior(corners, cell, band, geom)
+    rows, start, stop = runs[:, 0], runs[:, 1], runs[:, 2]
     # stack strips with the same columns in consecutive rows into one rectangle
     order = np.lexsort((rows, stop, start))
     rows, start, stop = rows[order], start[order], stop[order]
@@ -382,23 +441,40 @@ def union_footprints(
     new[1:] = (start[1:] != start[:-1]) | (stop[1:] != stop[:-1]) | (rows[1:] != rows[:-1] + 1)
     first = np.flatnonzero(new)
     last = np.append(first[1:], rows.size)[: first.size] - 1
-    strips = shapely.box(
+    box = (
         lo[0] + start[first] * cell,
         lo[1] + rows[first] * cell,
         lo[0] + stop[first] * cell,
         lo[1] + (rows[last] + 1) * cell,
     )
-    rest_corners = corners[~redundant]
+    keep = ~redundant
+    rest_corners = corners[keep]
     # Footprints whose whole boundary lies in covered cells or in other footprints are
     # merged last, and only if the union of the others does not already cover them (a hole
     # of the others inside one of them, or a gap between boundary samples): exact, and GEOS
     # merges a third of the polygons (on a 20 m run 6.4k of the 9.5k near the edges are set
     # aside, 236 of them re-added; only ~1.9k of the 9.5k have an edge on the union)
-    inner = _boundary_covered(rest_corners, covered, lo, cell)
-    union = shapely.union(
-        shapely.union_all(strips), shapely.union_all(shapely.polygons(rest_corners[~inner]))
+    inner = _boundary_covered(rest_corners, covered, lo, cell, tuple(g[keep] for g in geom))
+    edge = rest_corners[~inner]
+    # The GEOS work as independent pieces, run on two threads (GEOS releases the GIL): the
+    # strips, and the edge footprints in two halves in time order (far apart along the tube,
+    # so their merge is cheap). The pieces depend on the footprint count only, never on the
+    # number of threads, so the union is the same on any machine; splitting moves the
+    # union's computed crossing points by ~1e-12 m against one union_all of all of them.
+    half = edge.shape[0] // 2 if edge.shape[0] >= _SPLIT_MIN else edge.shape[0]
+    strips_u, edge_a, edge_b, check = _run_parallel(
+        [
+            lambda: shapely.union_all(shapely.box(*box)),
+            lambda: shapely.union_all(shapely.polygons(edge[:half])),
+            lambda: shapely.union_all(shapely.polygons(edge[half:])),
+            lambda: shapely.polygons(rest_corners[inner]),
+        ]
     )
-    check = shapely.polygons(rest_corners[inner])
+    if half < edge.shape[0]:
+        edge_u = shapely.union(edge_a, edge_b)
+    else:
+        edge_u = edge_a
+    union = shapely.union(strips_u, edge_u)
     if check.size:
         shapely.prepare(union)
         missing = check[~shapely.covers(union, check)]
@@ -407,23 +483,44 @@ def union_footprints(
     return union
 
 
+_SPLIT_MIN = 512  # edge footprints below this are merged in one piece (splitting saves nothing)
+_WORKERS = min(2, os.cpu_count() or 1)  # threads for the union's pieces (1: run in turn)
+
+
+def _run_parallel(tasks: list[Callable[[], Any]]) -> list[Any]:
+    """Results of ``tasks`` in order, on `_WORKERS` threads (in turn when there is one core).
+
+    Why: shapely releases the GIL inside GEOS, so independent unions overlap on a second
+    core; the results are those of running the tasks one after the other.
+    """
+    if _WORKERS < 2 or len(tasks) < 2:
+        return [task() for task in tasks]
+    with ThreadPoolExecutor(max_workers=_WORKERS) as pool:
+        futures = [pool.submit(task) for task in tasks]
+        return [f.result() for f in futures]
+
+
 _HASH_CELL_M = 0.05  # spatial hash of `_boundary_covered` (about a footprint's width)
 _SAMPLE_M = 0.002  # spacing of the boundary samples there
 _PUSH_M = 1e-7  # samples are pushed this far out of their own footprint
 
 
-def _boundary_covered(corners: np.ndarray, covered: np.ndarray, lo, cell: float) -> np.ndarray:
+def _boundary_covered(
+    corners: np.ndarray, covered: np.ndarray, lo, cell: float, geom: tuple | None = None
+) -> np.ndarray:
     """(F,) bool: footprints whose boundary, sampled every `_SAMPLE_M` and pushed just
     outside, lies in covered cells or inside other footprints not already marked.
 
     A candidate test only: marking is sequential, so two duplicates are never both marked,
     and `union_footprints` checks every marked footprint against the union of the rest.
+    ``geom``: the footprints' `_footprint_geometry` when the caller has it.
     """
     n = corners.shape[0]
     if n == 0:
         return np.zeros(0, dtype=bool)
-    ctr, u, v, a, b, rect = _rectangles(corners)
-    box_lo, box_hi = corners.min(axis=1), corners.max(axis=1)
+    ctr, u, v, a, b, rect, box_lo, box_hi = (
+        geom if geom is not None else _footprint_geometry(corners)
+    )
     hlo = box_lo.min(axis=0)
     i0 = np.floor((box_lo - hlo) / _HASH_CELL_M).astype(np.int64)
     i1 = np.floor((box_hi - hlo) / _HASH_CELL_M).astype(np.int64)

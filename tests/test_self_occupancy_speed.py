@@ -1,0 +1,68 @@
+"""The self-occupancy union's speed-ups change nothing: the union split into pieces on two
+threads equals the union in one piece, and the vectorised helpers equal numpy's reductions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from proprioslam import self_occupancy as so
+from proprioslam.robot import RobotModel, footprint_corners
+
+ROBOT = RobotModel()
+
+
+def _sweep(seed: int, n: int) -> np.ndarray:
+    """Footprints of a body creeping along a 6 m band: heavy overlap, edges on both sides."""
+    rng = np.random.default_rng(seed)
+    x = np.sort(rng.uniform(0.0, 6.0, n))
+    poses = np.column_stack(
+        [x, 0.1 * np.sin(3.0 * x) + rng.normal(0, 0.03, n), rng.normal(0, 0.4, n)]
+    )
+    return footprint_corners(poses, ROBOT.segment_length, ROBOT.segment_width)
+
+
+def test_rectangle_helpers_equal_numpy_reductions_bit_for_bit():
+    corners = _sweep(3, 2000) + np.random.default_rng(1).normal(0, 1e-3, (2000, 4, 2))
+    assert np.array_equal(so._corner_min(corners), corners.min(axis=1))
+    assert np.array_equal(so._corner_max(corners), corners.max(axis=1))
+    e = corners[:, 0] - corners[:, 1]
+    assert np.array_equal(so._norm2(e), np.linalg.norm(e, axis=1))
+    ctr = so._rectangles(corners)[0]
+    assert np.array_equal(ctr, corners.mean(axis=1))
+    # the jittered quadrilaterals are not rectangles, the clean ones are
+    assert not so._rectangles(corners)[5].any()
+    assert so._rectangles(_sweep(3, 50))[5].all()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_union_in_pieces_on_threads_equals_one_union(seed, monkeypatch):
+    corners = _sweep(seed, 3000)
+    plain = shapely.union_all(shapely.polygons(corners))
+    monkeypatch.setattr(so, "_SPLIT_MIN", 10**9)  # one piece
+    whole = so.union_footprints(corners)
+    monkeypatch.setattr(so, "_SPLIT_MIN", 16)  # pieces ...
+    monkeypatch.setattr(so, "_WORKERS", 1)  # ... in turn
+    serial = so.union_footprints(corners)
+    monkeypatch.setattr(so, "_WORKERS", 2)  # ... on two threads
+    threaded = so.union_footprints(corners)
+    assert threaded.equals_exact(serial, 0.0)  # the thread count never changes the result
+    for geom in (whole, serial):
+        assert geom.symmetric_difference(plain).area < 1e-10
+        assert geom.area == pytest.approx(plain.area, rel=1e-12)
+    # splitting moves crossing points by rounding only
+    a, b = shapely.normalize(whole), shapely.normalize(serial)
+    ca, cb = shapely.get_coordinates(a), shapely.get_coordinates(b)
+    assert ca.shape == cb.shape and np.abs(ca - cb).max() < 1e-9
+
+
+def test_run_parallel_keeps_order_and_raises_task_errors(monkeypatch):
+    monkeypatch.setattr(so, "_WORKERS", 2)
+    assert so._run_parallel([lambda i=i: i * i for i in range(5)]) == [0, 1, 4, 9, 16]
+
+    def boom():
+        raise ValueError("bad piece")
+
+    with pytest.raises(ValueError, match="bad piece"):
+        so._run_parallel([lambda: 1, boom])
