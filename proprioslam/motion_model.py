@@ -28,8 +28,12 @@ pure-Python implementation.
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import math
+import sys
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -40,6 +44,57 @@ from proprioslam.robot import RobotModel, relative
 __all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion"]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
+
+
+def _load_scipy_blas_lapack() -> list[str]:
+    """Load scipy's ``cython_blas`` and ``cython_lapack`` extension modules by file, without
+    running the ``scipy.linalg`` package; returns the names loaded.
+
+    Why: in a fresh process numba's first compile or cache load checks for BLAS by importing
+    ``scipy.linalg.cython_blas``, and the LAPACK behind ``np.linalg.inv`` in `_propagate`
+    imports ``scipy.linalg.cython_lapack``. Either import runs ``scipy.linalg/__init__``,
+    whose array-API layer touches every lazy numpy submodule (``numpy.testing``,
+    ``numpy.f2py``, ...): ~0.25 s of every `proprioslam map` (a fifth of its imports), for two
+    C modules of function pointers. Loaded here they are the same modules numba would get
+    (``sys.modules`` holds them under their own names), so nothing computed changes. Nothing
+    is done when ``scipy.linalg`` is already imported or the files are not where scipy keeps
+    them (numba then imports scipy.linalg as usual). One difference remains: after a later
+    ``import scipy.linalg``, ``scipy.linalg.cython_blas`` is reached by ``from scipy.linalg
+    import cython_blas`` (or ``sys.modules``), not as an attribute of the package.
+    """
+    if "scipy.linalg" in sys.modules:
+        return []
+    loaded = []
+    try:
+        spec = importlib.util.find_spec("scipy")  # finds the package without importing it
+        if spec is None or not spec.submodule_search_locations:
+            return []
+        folder = Path(next(iter(spec.submodule_search_locations))) / "linalg"
+        for name in ("cython_blas", "cython_lapack"):  # lapack's init imports blas
+            full = f"scipy.linalg.{name}"
+            if full in sys.modules:
+                continue
+            files = [folder / (name + suf) for suf in importlib.machinery.EXTENSION_SUFFIXES]
+            path = next((f for f in files if f.is_file()), None)
+            if path is None:
+                return loaded
+            loader = importlib.machinery.ExtensionFileLoader(full, str(path))
+            mod = importlib.util.module_from_spec(
+                importlib.util.spec_from_file_location(full, path, loader=loader)
+            )
+            sys.modules[full] = mod
+            try:
+                loader.exec_module(mod)
+            except BaseException:
+                del sys.modules[full]
+                raise
+            loaded.append(full)
+    except (ImportError, OSError, ValueError):
+        pass  # numba imports scipy.linalg itself, as without this
+    return loaded
+
+
+_load_scipy_blas_lapack()
 
 
 @dataclass(frozen=True)
