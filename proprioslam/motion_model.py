@@ -104,7 +104,10 @@ class MotionModelConfig:
     window: int = 20  # samples in the sliding joint-variance window
     centred_window: bool = True  # offline: look both ways, so motion is seen as it starts
     variance_threshold: float = 1e-3  # rad^2, for every joint within +-neighbourhood
-    neighbourhood: int = 4  # +-k joints that must be stable around a reference point
+    # +-k joints that must be stable around a reference point. 3 (was 4): more anchors per
+    # fit, per-node heading error rms 3.6 -> 2.2 mrad and optimised ATE -11..-19 % on three
+    # sets of 20 m runs (session 4, issue 8's note); 0 lets moving joints in (worse)
+    neighbourhood: int = 3
     mask_threshold: float = 0.98  # the control mask at the joint must be at least this
     min_hold: int = 5  # samples both conditions must hold before a joint is activated
     max_average: int = 24  # samples a new reference point's world position is averaged over
@@ -574,6 +577,9 @@ def _propagate(
     fit = np.zeros(nj, dtype=np.int64)
     vx = np.zeros(nj)
     vy = np.zeros(nj)
+    n_used = m_rows.shape[0]  # rows of m_rows / l_rows written by the last step
+    mp_buf = np.zeros((3 + 2 * nj, dim))  # MP and the C x C block, reused by every step
+    block_buf = np.zeros((3 + 2 * nj, 3 + 2 * nj))
     while i < target:
         i += 1
         dist = math.hypot(poses[i, 0] - poses[i - 1, 0], poses[i, 1] - poses[i - 1, 1])
@@ -608,8 +614,8 @@ def _propagate(
         th = poses[i, 2]
         c, s = math.cos(th), math.sin(th)
         n_c = 3
-        m_rows[:, :] = 0.0
-        l_rows[:, :] = 0.0
+        m_rows[:n_used, :] = 0.0  # only the rows the last step wrote are not zero
+        l_rows[:n_used, :] = 0.0
         for a in range(3):
             rows[a] = a
         n_s = 0
@@ -683,15 +689,18 @@ def _propagate(
                 supp[n_s], supp[n_s + 1] = r, r + 1
                 n_s += 2
             n_c += 2
+        n_used = n_c
         # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
-        mp = np.zeros((n_c, dim))
+        mp = mp_buf[:n_c]
+        mp[:, :] = 0.0
         for a in range(n_c):
             for col in range(n_s):
                 q = supp[col]
                 w = m_rows[a, q]
                 if w != 0.0:
-                    mp[a] += w * cov[q]
-        block = np.zeros((n_c, n_c))
+                    for x in range(dim):  # element loop: `mp[a] += w * cov[q]` allocated
+                        mp[a, x] += w * cov[q, x]  # a temporary row per term
+        block = block_buf[:n_c, :n_c]  # every entry is written below
         for a in range(n_c):
             for b in range(a, n_c):
                 acc = 0.0

@@ -76,8 +76,10 @@ def test_variance_threshold_separates_noise_from_motion() -> None:
     q = q + rng.normal(0.0, np.radians(1.0), q.shape)  # 1 deg noise: var 3e-4 < 1e-3
     assert detect_reference_points(q, mask, MotionModelConfig(min_hold=1))[20:-20].all()
     q[:, 4] += 0.3 * np.sin(np.arange(len(q)) / 3.0)  # oscillation: var ~0.045
-    act = detect_reference_points(q, mask, MotionModelConfig(min_hold=1))
+    act = detect_reference_points(q, mask, MotionModelConfig(min_hold=1, neighbourhood=4))
     assert not act.any()  # every joint is within +-4 of joint 4
+    act = detect_reference_points(q, mask, MotionModelConfig(min_hold=1, neighbourhood=3))
+    assert act[20:-20, [0, 8]].all() and not act[:, 1:8].any()  # 0 and 8 are 4 away
 
 
 def test_shape_errors_are_reported() -> None:

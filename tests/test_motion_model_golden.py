@@ -21,9 +21,11 @@ from proprioslam.robot import RobotModel
 
 GOLDEN = Path(__file__).parent / "data" / "motion_model_golden.npz"
 CONFIGS = {
-    "default": MotionModelConfig(slip_sigma_m=0.0005),  # the default when the file was made
+    # the defaults when the file was made
+    "default": MotionModelConfig(slip_sigma_m=0.0005, neighbourhood=4),
     "fixed": MotionModelConfig(
-        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, slip_sigma_m=0.0005
+        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, slip_sigma_m=0.0005,
+        neighbourhood=4,
     ),
 }
 
