@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -449,32 +449,29 @@ def union_footprints(
     )
     keep = ~redundant
     rest_corners = corners[keep]
-    # Footprints whose whole boundary lies in covered cells or in other footprints are
-    # merged last, and only if the union of the others does not already cover them (a hole
-    # of the others inside one of them, or a gap between boundary samples): exact, and GEOS
-    # merges a third of the polygons (on a 20 m run 6.4k of the 9.5k near the edges are set
-    # aside, 236 of them re-added; only ~1.9k of the 9.5k have an edge on the union)
-    inner = _boundary_covered(rest_corners, covered, lo, cell, tuple(g[keep] for g in geom))
-    edge = rest_corners[~inner]
-    # The GEOS work as independent pieces, run on two threads (GEOS releases the GIL): the
-    # strips, and the edge footprints in two halves in time order (far apart along the tube,
-    # so their merge is cheap). The pieces depend on the footprint count only, never on the
-    # number of threads, so the union is the same on any machine; splitting moves the
-    # union's computed crossing points by ~1e-12 m against one union_all of all of them.
-    half = edge.shape[0] // 2 if edge.shape[0] >= _SPLIT_MIN else edge.shape[0]
-    strips_u, edge_a, edge_b, check = _run_parallel(
-        [
-            lambda: shapely.union_all(shapely.box(*box)),
-            lambda: shapely.union_all(shapely.polygons(edge[:half])),
-            lambda: shapely.union_all(shapely.polygons(edge[half:])),
-            lambda: shapely.polygons(rest_corners[inner]),
-        ]
-    )
-    if half < edge.shape[0]:
-        edge_u = shapely.union(edge_a, edge_b)
-    else:
-        edge_u = edge_a
-    union = shapely.union(strips_u, edge_u)
+    # The GEOS work in independent pieces, half of it on a second thread (GEOS releases the
+    # GIL): the strips there while the boundary test below runs here, then the edge
+    # footprints in two halves in time order, one there and one here (far apart along the
+    # tube, so their merge is cheap). The pieces depend on
+    # the footprint count only, never on the number of threads, so the union is the same on
+    # any machine; splitting moves its computed crossing points by ~1e-12 m against one
+    # union_all of all the edge footprints.
+    with _Pieces() as pieces:
+        strips_u = pieces.submit(lambda: shapely.union_all(shapely.box(*box)))
+        # Footprints whose whole boundary lies in covered cells or in other footprints are
+        # merged last, and only if the union of the others does not already cover them (a
+        # hole of the others inside one of them, or a gap between boundary samples): exact,
+        # and GEOS merges a third of the polygons (on a 20 m run 6.4k of the 9.5k near the
+        # edges are set aside, 236 of them re-added; only ~1.9k of the 9.5k have an edge on
+        # the union)
+        inner = _boundary_covered(rest_corners, covered, lo, cell, tuple(g[keep] for g in geom))
+        edge = rest_corners[~inner]
+        half = edge.shape[0] // 2 if edge.shape[0] >= _SPLIT_MIN else edge.shape[0]
+        edge_a = pieces.submit(lambda: shapely.union_all(shapely.polygons(edge[:half])))
+        edge_b = shapely.union_all(shapely.polygons(edge[half:])) if half < edge.shape[0] else None
+        check = shapely.polygons(rest_corners[inner])
+        edge_u = edge_a.result() if edge_b is None else shapely.union(edge_a.result(), edge_b)
+        union = shapely.union(strips_u.result(), edge_u)
     if check.size:
         shapely.prepare(union)
         missing = check[~shapely.covers(union, check)]
@@ -484,20 +481,34 @@ def union_footprints(
 
 
 _SPLIT_MIN = 512  # edge footprints below this are merged in one piece (splitting saves nothing)
-_WORKERS = min(2, os.cpu_count() or 1)  # threads for the union's pieces (1: run in turn)
+_WORKERS = min(2, os.cpu_count() or 1)  # 2: the union's pieces run on a second thread
 
 
-def _run_parallel(tasks: list[Callable[[], Any]]) -> list[Any]:
-    """Results of ``tasks`` in order, on `_WORKERS` threads (in turn when there is one core).
+class _Pieces:
+    """Runs independent pieces of work on one worker thread while the caller goes on
+    (`_WORKERS` >= 2), or at once in the caller's thread; ``submit`` returns a future.
 
-    Why: shapely releases the GIL inside GEOS, so independent unions overlap on a second
-    core; the results are those of running the tasks one after the other.
+    Why: shapely releases the GIL inside GEOS, so a union overlaps the caller's numpy and
+    numba work on a second core; every piece's result is what running it in turn gives.
     """
-    if _WORKERS < 2 or len(tasks) < 2:
-        return [task() for task in tasks]
-    with ThreadPoolExecutor(max_workers=_WORKERS) as pool:
-        futures = [pool.submit(task) for task in tasks]
-        return [f.result() for f in futures]
+
+    def __enter__(self) -> _Pieces:
+        self._pool = ThreadPoolExecutor(max_workers=1) if _WORKERS >= 2 else None
+        return self
+
+    def submit(self, task: Callable[[], Any]) -> Future:
+        if self._pool is not None:
+            return self._pool.submit(task)
+        done: Future = Future()
+        try:
+            done.set_result(task())
+        except Exception as exc:  # raised again by result(), as a pool's future does
+            done.set_exception(exc)
+        return done
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 _HASH_CELL_M = 0.05  # spatial hash of `_boundary_covered` (about a footprint's width)
@@ -559,7 +570,7 @@ def _boundary_covered(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _boundary_kernel(
     ctr, u, v, a, b, rect, covered, lo, cell, hlo, hcell, hnx, hny, keys, start, items, step, push
 ):

@@ -57,12 +57,17 @@ def test_union_in_pieces_on_threads_equals_one_union(seed, monkeypatch):
     assert ca.shape == cb.shape and np.abs(ca - cb).max() < 1e-9
 
 
-def test_run_parallel_keeps_order_and_raises_task_errors(monkeypatch):
-    monkeypatch.setattr(so, "_WORKERS", 2)
-    assert so._run_parallel([lambda i=i: i * i for i in range(5)]) == [0, 1, 4, 9, 16]
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pieces_give_each_result_and_raise_a_piece_error(workers, monkeypatch):
+    monkeypatch.setattr(so, "_WORKERS", workers)
+    with so._Pieces() as pieces:
+        futures = [pieces.submit(lambda i=i: i * i) for i in range(5)]
+        assert [f.result() for f in futures] == [0, 1, 4, 9, 16]
 
     def boom():
         raise ValueError("bad piece")
 
-    with pytest.raises(ValueError, match="bad piece"):
-        so._run_parallel([lambda: 1, boom])
+    with so._Pieces() as pieces:
+        failed = pieces.submit(boom)
+        with pytest.raises(ValueError, match="bad piece"):
+            failed.result()
