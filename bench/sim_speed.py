@@ -108,14 +108,34 @@ def _bare_snake_step_cpu(sim: SimConfig, ticks: int) -> float:
 
 
 def _run_cost(tube, sim: SimConfig, tail_s: float) -> dict:
-    """CPU per physics step and real-time factor (CPU) of one run in a given tube."""
-    cpu0 = time.process_time()
-    result = simulate_tube(tube, RobotModel(), GaitConfig(), sim, lambda _s: None, tail_s=tail_s)
-    cpu = time.process_time() - cpu0
+    """CPU per physics step of one run in a given tube, split into Bullet's stepping and the
+    rest (world building, Python per tick), and its real-time factor (CPU)."""
+    p = import_pybullet()
+    step = p.stepSimulation
+    inside = [0.0]
+
+    def timed_step(*args, **kwargs):  # pybullet's own call, timed
+        t0 = time.process_time()
+        out = step(*args, **kwargs)
+        inside[0] += time.process_time() - t0
+        return out
+
+    p.stepSimulation = timed_step
+    try:
+        cpu0 = time.process_time()
+        result = simulate_tube(
+            tube, RobotModel(), GaitConfig(), sim, lambda _s: None, tail_s=tail_s
+        )
+        cpu = time.process_time() - cpu0
+    finally:
+        p.stepSimulation = step
+    steps = result.physics_steps
     return {
         "cpu_time_s": cpu,
-        "physics_steps": result.physics_steps,
-        "cpu_us_per_physics_step": 1e6 * cpu / result.physics_steps,
+        "physics_steps": steps,
+        "cpu_us_per_physics_step": 1e6 * cpu / steps,
+        "stepping_us_per_physics_step": 1e6 * inside[0] / steps,
+        "other_us_per_physics_step": 1e6 * (cpu - inside[0]) / steps,
         "real_time_factor_cpu": (result.sim_time_s + result.start_time_s) / cpu,
         "progress_m": result.progress_m,
     }
@@ -132,7 +152,7 @@ def breakdown(seed: int, max_time: float) -> dict:
     wide = arc_tube(12.0, float("inf"), 2.0, TubeConfig())
     tail = 0.5 * (12.0 - robot.n_segments * robot.segment_length)
     free = _run_cost(wide, sim, tail)
-    print(f"servos, free space: {free['cpu_us_per_physics_step']:.0f} us/step", flush=True)
+    print(f"servos, free space: {free['stepping_us_per_physics_step']:.0f} us/step", flush=True)
     tube5 = generate_tube(TubeConfig(seed=seed, length=5.0))
     settings = {}
     for dt_inv, iters in [(480, 20), (480, 10), (336, 20), (240, 20), (240, 10)]:
@@ -140,20 +160,23 @@ def breakdown(seed: int, max_time: float) -> dict:
         row = _run_cost(tube5, cfg, 0.3)
         settings[f"dt=1/{dt_inv},iterations={iters}"] = row
         print(dt_inv, iters, {k: round(v, 3) for k, v in row.items()}, flush=True)
-    real = settings["dt=1/480,iterations=20"]["cpu_us_per_physics_step"]
+    real = settings["dt=1/480,iterations=20"]
     n_servo = robot.n_joints
-    budget = 1e6 / (5.0 * 1.0 / sim.dt)  # CPU per step that 5x real time allows at this dt
+    budget = 1e6 / (5.0 / sim.dt)  # CPU per step that 5x real time allows at this dt
     return {
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "cpu_us_per_physics_step": {
+        "stepping_us_per_physics_step": {
             "bare_snake_no_rows": bare,
-            "servos_free_space": free["cpu_us_per_physics_step"],
-            "servos_and_wall_contacts_5m_tube": real,
+            "servos_free_space": free["stepping_us_per_physics_step"],
+            "servos_and_wall_contacts_5m_tube": real["stepping_us_per_physics_step"],
         },
         "derived_us_per_physics_step": {
-            "per_servo_row": (free["cpu_us_per_physics_step"] - bare) / n_servo,
-            "all_servo_rows": free["cpu_us_per_physics_step"] - bare,
-            "wall_contacts": real - free["cpu_us_per_physics_step"],
+            "per_servo_row": (free["stepping_us_per_physics_step"] - bare) / n_servo,
+            "all_servo_rows": free["stepping_us_per_physics_step"] - bare,
+            "wall_contacts": real["stepping_us_per_physics_step"]
+            - free["stepping_us_per_physics_step"],
+            "outside_stepping_5m_tube": real["other_us_per_physics_step"],
+            "total_5m_tube": real["cpu_us_per_physics_step"],
             "budget_for_5x_real_time_at_default_dt": budget,
         },
         "free_space_run": free,
