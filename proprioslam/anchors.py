@@ -76,14 +76,26 @@ def held_for(condition: np.ndarray, samples: int) -> np.ndarray:
 
 
 def detect_reference_points(
-    measured: np.ndarray, mask: np.ndarray, cfg: MotionModelConfig
+    measured: np.ndarray,
+    mask: np.ndarray,
+    cfg: MotionModelConfig,
+    variance: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Active reference points per sample and joint, ``(N, n - 1)`` bool (see module doc)."""
+    """Active reference points per sample and joint, ``(N, n - 1)`` bool (see module doc).
+
+    ``variance``: the `window_variance` of ``measured`` under ``cfg`` when the caller has it
+    (the motion model needs it again for its noise estimate).
+    """
     q = np.asarray(measured, dtype=float)
     m = np.asarray(mask, dtype=float)
     if q.shape != m.shape or q.ndim != 2:
         raise ValueError(f"measured {q.shape} and mask {m.shape} must both be (N, n - 1)")
-    var = window_variance(q, cfg.window, centred=cfg.centred_window)
+    if variance is None:
+        var = window_variance(q, cfg.window, centred=cfg.centred_window)
+    else:
+        var = np.asarray(variance, dtype=float)
+        if var.shape != q.shape:
+            raise ValueError(f"variance {var.shape} must match measured {q.shape}")
     stable = neighbourhood_max(var, cfg.neighbourhood) < cfg.variance_threshold
     condition = stable & (m >= cfg.mask_threshold)
     return held_for(condition, cfg.min_hold)

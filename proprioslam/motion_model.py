@@ -212,7 +212,8 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
         raise ValueError(
             f"measured angles {q.shape} do not match {len(t)} samples x {robot.n_joints} joints"
         )
-    active = detect_reference_points(q, run.mask, cfg)
+    var = window_variance(q, cfg.window, centred=cfg.centred_window)  # used twice
+    active = detect_reference_points(q, run.mask, cfg, variance=var)
     body = robot.joint_positions(q)  # (N, J, 2)
 
     tr = _trace(t, body, active, cfg.max_average)
@@ -223,7 +224,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
 
     sigma = cfg.joint_noise_rad
     if sigma is None:
-        sigma = estimate_joint_noise(q, active, cfg)
+        sigma = estimate_joint_noise(q, active, cfg, variance=var)
     prop = _Propagator(t, tr, body, float(sigma), cfg)
     prop.forward()
     return MotionEstimate(
@@ -234,15 +235,20 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     )  # fmt: skip
 
 
-def estimate_joint_noise(q: np.ndarray, active: np.ndarray, cfg: MotionModelConfig) -> float:
+def estimate_joint_noise(
+    q: np.ndarray, active: np.ndarray, cfg: MotionModelConfig, variance: np.ndarray | None = None
+) -> float:
     """Joint-angle noise from the windowed variance of anchored (still) joints, rad.
 
     A still joint's window variance is the sensor noise (times (W-1)/W); anchors that creep make
-    this an overestimate, which errs on the safe side.
+    this an overestimate, which errs on the safe side. ``variance``: `window_variance` of ``q``
+    under ``cfg`` when the caller has it.
     """
     if not active.any():
         return cfg.joint_noise_floor_rad
-    var = window_variance(q, cfg.window, centred=cfg.centred_window)[active]
+    if variance is None:
+        variance = window_variance(q, cfg.window, centred=cfg.centred_window)
+    var = variance[active]
     w = cfg.window
     return max(math.sqrt(float(np.mean(var)) * w / (w - 1)), cfg.joint_noise_floor_rad)
 

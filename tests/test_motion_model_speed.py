@@ -8,6 +8,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 from proprioslam.motion_model import _load_scipy_blas_lapack
 
@@ -54,3 +55,23 @@ def test_preload_does_nothing_once_scipy_linalg_is_imported():
 
     assert _load_scipy_blas_lapack() == []
     assert np.isfinite(scipy.linalg.det(np.eye(2)))
+
+
+def test_reference_points_from_a_given_variance_equal_those_computed_inside():
+    from proprioslam.anchors import detect_reference_points, window_variance
+    from proprioslam.motion_model import MotionModelConfig, estimate_joint_noise
+
+    rng = np.random.default_rng(7)
+    q = np.cumsum(rng.normal(0, 0.004, (400, 9)), axis=0)  # drifting joints: some still
+    q[:, 3:6] = rng.normal(0, 0.003, (400, 3))  # still joints (noise only)
+    mask = np.ones_like(q)
+    cfg = MotionModelConfig(neighbourhood=1)
+    var = window_variance(q, cfg.window, centred=cfg.centred_window)
+    active = detect_reference_points(q, mask, cfg)
+    assert active.any() and not active.all()
+    assert np.array_equal(detect_reference_points(q, mask, cfg, variance=var), active)
+    assert estimate_joint_noise(q, active, cfg, variance=var) == estimate_joint_noise(
+        q, active, cfg
+    )
+    with pytest.raises(ValueError, match="variance"):
+        detect_reference_points(q, mask, cfg, variance=var[:-1])
