@@ -13,6 +13,7 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -800,11 +801,16 @@ def write_result_layers(out_dir: str | Path, result: Any) -> list[Path]:
     out_dir = Path(out_dir)
     raw, opt = layers_from_result(result)
     trajs = {"optimised": opt.trajectory, "raw": raw.trajectory}
-    return [
-        write_geojson(out_dir / "map.geojson", [raw, opt]),
-        write_occupancy_png(out_dir / "occupancy.png", result.grid, trajs, opt.contacts),
-        write_occupancy_npz(out_dir / "occupancy.npz", result.grid),
-        write_map_mcap(
+    # The picture is drawn on a second thread while the other files are written here: Pillow
+    # releases the GIL while it compresses (~0.07 s of a 20 m map's PNG), so that part
+    # overlaps; the files do not depend on each other (20 m: 0.39 -> 0.33 s wall at load 0.7).
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        png = pool.submit(
+            write_occupancy_png, out_dir / "occupancy.png", result.grid, trajs, opt.contacts
+        )
+        geojson = write_geojson(out_dir / "map.geojson", [raw, opt])
+        npz = write_occupancy_npz(out_dir / "occupancy.npz", result.grid)
+        mcap = write_map_mcap(
             out_dir / "map.mcap", trajs, result.run.t, result.grid, opt.contacts, opt.contours
-        ),
-    ]
+        )
+        return [geojson, png.result(), npz, mcap]
