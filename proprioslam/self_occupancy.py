@@ -449,13 +449,12 @@ def union_footprints(
     )
     keep = ~redundant
     rest_corners = corners[keep]
-    # The GEOS work in independent pieces, half of it on a second thread (GEOS releases the
-    # GIL): the strips there while the boundary test below runs here, then the edge
-    # footprints in two halves in time order, one there and one here (far apart along the
-    # tube, so their merge is cheap). The pieces depend on
-    # the footprint count only, never on the number of threads, so the union is the same on
-    # any machine; splitting moves its computed crossing points by ~1e-12 m against one
-    # union_all of all the edge footprints.
+    # The strips are merged on a second thread (GEOS releases the GIL) while the boundary
+    # test below runs here. The GEOS calls and their inputs are exactly those of doing it in
+    # turn, so the union is the same bit for bit. (Merging the edge footprints in two halves
+    # on two threads gave the same set but moved its crossing points by ~1e-12 m, which the
+    # topology-preserving simplification in `free_space` turned into a 1e-5 change of the
+    # free-space area on a 40 m run: not done.)
     with _Pieces() as pieces:
         strips_u = pieces.submit(lambda: shapely.union_all(shapely.box(*box)))
         # Footprints whose whole boundary lies in covered cells or in other footprints are
@@ -465,13 +464,10 @@ def union_footprints(
         # edges are set aside, 236 of them re-added; only ~1.9k of the 9.5k have an edge on
         # the union)
         inner = _boundary_covered(rest_corners, covered, lo, cell, tuple(g[keep] for g in geom))
-        edge = rest_corners[~inner]
-        half = edge.shape[0] // 2 if edge.shape[0] >= _SPLIT_MIN else edge.shape[0]
-        edge_a = pieces.submit(lambda: shapely.union_all(shapely.polygons(edge[:half])))
-        edge_b = shapely.union_all(shapely.polygons(edge[half:])) if half < edge.shape[0] else None
-        check = shapely.polygons(rest_corners[inner])
-        edge_u = edge_a.result() if edge_b is None else shapely.union(edge_a.result(), edge_b)
+        check = pieces.submit(lambda: shapely.polygons(rest_corners[inner]))
+        edge_u = shapely.union_all(shapely.polygons(rest_corners[~inner]))
         union = shapely.union(strips_u.result(), edge_u)
+        check = check.result()
     if check.size:
         shapely.prepare(union)
         missing = check[~shapely.covers(union, check)]
@@ -480,8 +476,7 @@ def union_footprints(
     return union
 
 
-_SPLIT_MIN = 512  # edge footprints below this are merged in one piece (splitting saves nothing)
-_WORKERS = min(2, os.cpu_count() or 1)  # 2: the union's pieces run on a second thread
+_WORKERS = min(2, os.cpu_count() or 1)  # 2: the strips are merged on a second thread
 
 
 class _Pieces:

@@ -1,5 +1,6 @@
-"""The self-occupancy union's speed-ups change nothing: the union split into pieces on two
-threads equals the union in one piece, and the vectorised helpers equal numpy's reductions."""
+"""The self-occupancy union's speed-ups change nothing: with the strips merged on a second
+thread the union is the one computed in turn, vertex for vertex, and the vectorised helpers
+equal numpy's reductions."""
 
 from __future__ import annotations
 
@@ -37,24 +38,19 @@ def test_rectangle_helpers_equal_numpy_reductions_bit_for_bit():
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_union_in_pieces_on_threads_equals_one_union(seed, monkeypatch):
+def test_union_with_a_second_thread_equals_the_union_in_turn_exactly(seed, monkeypatch):
     corners = _sweep(seed, 3000)
     plain = shapely.union_all(shapely.polygons(corners))
-    monkeypatch.setattr(so, "_SPLIT_MIN", 10**9)  # one piece
-    whole = so.union_footprints(corners)
-    monkeypatch.setattr(so, "_SPLIT_MIN", 16)  # pieces ...
-    monkeypatch.setattr(so, "_WORKERS", 1)  # ... in turn
+    monkeypatch.setattr(so, "_WORKERS", 1)  # every piece in turn, in this thread
     serial = so.union_footprints(corners)
-    monkeypatch.setattr(so, "_WORKERS", 2)  # ... on two threads
+    monkeypatch.setattr(so, "_WORKERS", 2)  # the strips on a second thread
     threaded = so.union_footprints(corners)
-    assert threaded.equals_exact(serial, 0.0)  # the thread count never changes the result
-    for geom in (whole, serial):
-        assert geom.symmetric_difference(plain).area < 1e-10
-        assert geom.area == pytest.approx(plain.area, rel=1e-12)
-    # splitting moves crossing points by rounding only
-    a, b = shapely.normalize(whole), shapely.normalize(serial)
-    ca, cb = shapely.get_coordinates(a), shapely.get_coordinates(b)
-    assert ca.shape == cb.shape and np.abs(ca - cb).max() < 1e-9
+    # the same GEOS calls on the same inputs: the same geometry, vertex for vertex (the
+    # free space's simplification depends on the vertex order, so nothing less would do)
+    assert threaded.equals_exact(serial, 0.0)
+    assert shapely.get_coordinates(threaded).tolist() == shapely.get_coordinates(serial).tolist()
+    assert serial.symmetric_difference(plain).area < 1e-10
+    assert serial.area == pytest.approx(plain.area, rel=1e-12)
 
 
 @pytest.mark.parametrize("workers", [1, 2])
