@@ -33,7 +33,7 @@ from proprioslam.runlog import Run, read_run
 from proprioslam.self_occupancy import (
     SelfOccupancy,
     collect_self_occupancy,
-    free_space,
+    free_spaces,
     place_self_occupancy,
 )
 from proprioslam.stable_pose import StablePose, detect_stable_poses
@@ -324,8 +324,10 @@ def run(
         occ = collect_self_occupancy(
             run_.t, run_.measured, motion.poses, node_samples, run_.robot, cfg.self_occupancy
         )
-        free_raw = free_space(place_self_occupancy(occ, node_raw), cfg.self_occupancy)
-        free_opt = free_space(place_self_occupancy(occ, node_opt), cfg.self_occupancy)
+        free_raw, free_opt = free_spaces(  # the two unions overlap on two cores
+            [place_self_occupancy(occ, node_raw), place_self_occupancy(occ, node_opt)],
+            cfg.self_occupancy,
+        )
     with _stage(timing, "contacts", progress):
         contacts = detect_contacts(
             run_.t,
