@@ -10,8 +10,9 @@ only. This script measures what pybullet 3.2.7 offers for that, on the productio
 
 - ``urdf``: the snake loaded with ``useMaximalCoordinates`` False / True (planar base as in
   production, and without it): the joints and links the client API sees, whether a position
-  servo can be set and a joint angle or link pose read, and the CPU per physics step of the
-  bare snake (no servo rows, nothing touching; production `engine_parameters`).
+  servo can be set (also the multi-dof call) and a joint angle, link pose or link AABB read,
+  and the CPU per physics step of the bare snake (no servo rows, nothing touching; production
+  `engine_parameters`).
 - ``rigid_constraints``: the user constraints `createConstraint` makes between two
   maximal-coordinate boxes (segment size, 0.1 kg each, gravity 0), and for each one made:
   box B spun at 1 rad/s about z for 0.5 s (does the constraint hold the pivot and the relative
@@ -105,6 +106,20 @@ def urdf_section(ticks: int) -> dict:
                             force=1.5,
                             physicsClientId=c,
                         ),
+                        "setJointMotorControlMultiDof_position": _try(
+                            p.setJointMotorControlMultiDof,
+                            body,
+                            j,
+                            p.POSITION_CONTROL,
+                            targetPosition=[0.3],
+                            force=[1.5],
+                            physicsClientId=c,
+                        ),
+                        "getJointStateMultiDof": _try(
+                            p.getJointStateMultiDof, body, j, physicsClientId=c
+                        ),
+                        "getLinkStates": _try(p.getLinkStates, body, [j], physicsClientId=c),
+                        "getAABB_link": _try(p.getAABB, body, j, physicsClientId=c),
                     }
                     if n_joints:  # bare snake: no motor rows (production disables them too)
                         p.setJointMotorControlArray(
