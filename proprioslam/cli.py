@@ -7,6 +7,8 @@ Only this module may import `sim`, and only lazily inside `record` and `sweep`, 
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 from typing import NoReturn
 
@@ -36,6 +38,33 @@ def main(
     ),
 ) -> None:
     """Record snake runs in simulation, reconstruct maps offline, compare estimators."""
+
+
+def console_main() -> NoReturn:
+    """The installed `proprioslam` command: the app, then an exit without interpreter teardown.
+
+    Every output is complete when a command returns (written to a temporary name, then
+    renamed), but a finished `map` still holds numba's and LLVM's state and the run's arrays,
+    and freeing them object by object cost 0.27-0.32 s of every map (bench/map_teardown.py,
+    outputs identical). So after flushing the streams and logging the process ends at once,
+    with the command's exit code. In-process callers (tests, notebooks) use `app` itself.
+    """
+    try:
+        app()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+        if code is None:
+            code = 0
+        elif not isinstance(code, int):
+            print(code, file=sys.stderr)
+            code = 1
+    logging = sys.modules.get("logging")
+    if logging is not None:
+        logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def fail(message: str, code: int = 1) -> NoReturn:
