@@ -123,12 +123,20 @@ class MotionModelConfig:
     # edges: NEES mean 3.90 at 0.001, 2.84 at 0.0013, 2.36 at 0.0015 (median 2.41/1.88/1.54);
     # 0.0013 is the honest mean, node RMSE 0.065 -> 0.061 m
     slip_sigma_m: float = 0.0013
+    # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
+    # has slipped: it leaves the fit and is anchored again where it now is. Off by default:
+    # at 5 mm, optimised ATE 0.324 -> 0.299 m (friction 0.1) and 0.037 -> 0.032 m (0.3/0.6,
+    # ten runs), nine dev runs unchanged, but contact precision 0.935 -> 0.909 on the ten
+    # (session 4, issue 8's note)
+    slip_reject_m: float = math.inf
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)
     checkpoint_every: int = 256  # samples between stored covariance states (odometry restarts)
 
     def __post_init__(self) -> None:
+        if not self.slip_reject_m > 0:
+            raise ValueError(f"slip_reject_m must be > 0 (inf: never), got {self.slip_reject_m!r}")
         if self.window < 2 or self.min_hold < 1 or self.neighbourhood < 0 or self.max_average < 1:
             raise ValueError(
                 "window must be >= 2, min_hold and max_average >= 1, neighbourhood >= 0"
@@ -167,6 +175,7 @@ class MotionEstimate:
     single: np.ndarray  # (N,) bool: one continuing reference point, heading held
     n_anchors: np.ndarray  # (N,) continuing reference points used for the pose
     fit_rms: np.ndarray  # (N,) m, residual of the pose fit (nan with < 2 anchors): slip shows
+    reanchored: np.ndarray  # (N,) int: reference points that slipped (left the fit) there
     joint_noise_rad: float  # the joint-angle noise the covariance was propagated with
     n_warmup: int  # leading samples before the first reference point was active
     config: MotionModelConfig
@@ -216,7 +225,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     active = detect_reference_points(q, run.mask, cfg, variance=var)
     body = robot.joint_positions(q)  # (N, J, 2)
 
-    tr = _trace(t, body, active, cfg.max_average)
+    tr = _trace(t, body, active, cfg.max_average, cfg.slip_reject_m)
     poses, gap = tr.poses, tr.gap
     any_active = np.flatnonzero(active.any(axis=1))
     n_warmup = int(any_active[0]) if any_active.size else len(t)
@@ -230,7 +239,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     return MotionEstimate(
         t=t, poses=poses, active=active, established=tr.established,
         reference_points=tr.reference_points, gap=gap, n_gaps=n_gaps, single=tr.single,
-        n_anchors=tr.n_anchors, fit_rms=tr.fit_rms,
+        n_anchors=tr.n_anchors, fit_rms=tr.fit_rms, reanchored=tr.reanchored,
         joint_noise_rad=float(sigma), n_warmup=n_warmup, config=cfg, _propagator=prop,
     )  # fmt: skip
 
@@ -279,9 +288,16 @@ class _Trace:
     established: np.ndarray  # (N, J) bool
     reference_points: list[ReferencePoint]
     active: np.ndarray  # (N, J) bool: the reference points the trace ran on
+    reanchored: np.ndarray  # (N,) int: established points that slipped and left the fit
 
 
-def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int) -> _Trace:
+def _trace(
+    t: np.ndarray,
+    body: np.ndarray,
+    active: np.ndarray,
+    max_average: int,
+    slip_reject_m: float = math.inf,
+) -> _Trace:
     """The sequential part: poses from established anchors, world positions for new ones.
 
     A reference point activated while others carry the pose is *tentative*: its world position
@@ -289,7 +305,10 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int
     active beside the established ones (the hold of a concertina cycle), which averages out
     joint noise; it is promoted to *established* (used in the fit, position frozen) as soon as
     an established point drops out or fewer than two remain. With no established anchor a new
-    point is established at once. The loop itself is compiled (`_trace_kernel`).
+    point is established at once. An established point that disagrees with the fit of the
+    others by more than ``slip_reject_m`` (three or more in the fit) has slipped: it leaves
+    the fit and becomes tentative again, re-averaged from where it now is. The loop itself is
+    compiled (`_trace_kernel`).
     """
     n, nj = active.shape
     active = np.ascontiguousarray(active, dtype=np.bool_)
@@ -299,15 +318,16 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int
         n_anchors=np.zeros(n, dtype=np.int64), fit_rms=np.full(n, np.nan),
         fit_set=np.zeros((n, nj), dtype=bool), update_count=np.zeros((n, nj), dtype=np.int64),
         established=np.zeros((n, nj), dtype=bool), reference_points=[], active=active,
+        reanchored=np.zeros(n, dtype=np.int64),
     )  # fmt: skip
     ev_joint = np.zeros(n_events, dtype=np.int64)
     ev_on = np.zeros(n_events, dtype=np.int64)
     ev_off = np.full(n_events, n - 1, dtype=np.int64)
     ev_xy = np.zeros((n_events, 2))
     _trace_kernel(
-        np.ascontiguousarray(body, dtype=float), active, int(max_average), out.poses, out.gap,
-        out.single, out.n_anchors, out.fit_rms, out.fit_set, out.update_count, out.established,
-        ev_joint, ev_on, ev_off, ev_xy,
+        np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
+        out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
+        out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
     )  # fmt: skip
     t = np.asarray(t, dtype=float)
     out.reference_points = [
@@ -319,8 +339,8 @@ def _trace(t: np.ndarray, body: np.ndarray, active: np.ndarray, max_average: int
 
 @njit(cache=True)
 def _trace_kernel(
-    body, active, max_average, poses, gap, single, n_anchors, fit_rms, fit_set, update_count,
-    established_all, ev_joint, ev_on, ev_off, ev_xy,
+    body, active, max_average, slip_reject, poses, gap, single, n_anchors, fit_rms, fit_set,
+    update_count, established_all, reanchored, ev_joint, ev_on, ev_off, ev_xy,
 ):  # fmt: skip
     """`_trace`'s loop over samples: fills the output arrays and the activation events."""
     n, nj = active.shape
@@ -358,30 +378,45 @@ def _trace_kernel(
         if i == 0:
             px, py, th = 0.0, 0.0, 0.0
         elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
-            bx = by = wx = wy = 0.0
-            for j in range(nj):
-                if est[j]:
-                    bx += body[i, j, 0]
-                    by += body[i, j, 1]
-                    wx += world[j, 0]
-                    wy += world[j, 1]
-            bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
-            sn = cs = 0.0
-            for j in range(nj):
-                if est[j]:
-                    ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
-                    vx, vy = world[j, 0] - wx, world[j, 1] - wy
-                    sn += ux * vy - uy * vx
-                    cs += ux * vx + uy * vy
-            th = math.atan2(sn, cs)
-            c, s = math.cos(th), math.sin(th)
-            px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
-            r2 = 0.0
-            for j in range(nj):
-                if est[j]:
-                    ex = c * body[i, j, 0] - s * body[i, j, 1] + px - world[j, 0]
-                    ey = s * body[i, j, 0] + c * body[i, j, 1] + py - world[j, 1]
-                    r2 += ex * ex + ey * ey
+            while True:
+                bx = by = wx = wy = 0.0
+                for j in range(nj):
+                    if est[j]:
+                        bx += body[i, j, 0]
+                        by += body[i, j, 1]
+                        wx += world[j, 0]
+                        wy += world[j, 1]
+                bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
+                sn = cs = 0.0
+                for j in range(nj):
+                    if est[j]:
+                        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
+                        vx, vy = world[j, 0] - wx, world[j, 1] - wy
+                        sn += ux * vy - uy * vx
+                        cs += ux * vx + uy * vy
+                th = math.atan2(sn, cs)
+                c, s = math.cos(th), math.sin(th)
+                px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
+                r2 = 0.0
+                worst, worst_e2 = -1, 0.0
+                for j in range(nj):
+                    if est[j]:
+                        ex = c * body[i, j, 0] - s * body[i, j, 1] + px - world[j, 0]
+                        ey = s * body[i, j, 0] + c * body[i, j, 1] + py - world[j, 1]
+                        e2 = ex * ex + ey * ey
+                        r2 += e2
+                        if e2 > worst_e2:
+                            worst, worst_e2 = j, e2
+                if k < 3 or not worst_e2 > slip_reject * slip_reject:
+                    break
+                # the worst point slipped: out of the fit, anchored again from the next sample
+                est[worst] = False
+                established[worst] = False
+                count[worst] = 0
+                fit_set[i, worst] = False
+                k -= 1
+                n_anchors[i] = k
+                reanchored[i] += 1
             fit_rms[i] = math.sqrt(r2 / k)
         elif k == 1:  # hold the heading, fit the translation to the one anchor
             th = poses[i - 1, 2]

@@ -10,6 +10,7 @@ agree to rounding.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -22,10 +23,14 @@ from proprioslam.robot import RobotModel
 GOLDEN = Path(__file__).parent / "data" / "motion_model_golden.npz"
 CONFIGS = {
     # the defaults when the file was made
-    "default": MotionModelConfig(slip_sigma_m=0.0005, neighbourhood=4),
+    "default": MotionModelConfig(slip_sigma_m=0.0005, neighbourhood=4, slip_reject_m=math.inf),
     "fixed": MotionModelConfig(
-        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, slip_sigma_m=0.0005,
+        joint_noise_rad=0.002,
+        checkpoint_every=64,
+        max_average=8,
+        slip_sigma_m=0.0005,
         neighbourhood=4,
+        slip_reject_m=math.inf,
     ),
 }
 
