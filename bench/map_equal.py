@@ -33,8 +33,9 @@ def numbers_close(a: np.ndarray, b: np.ndarray, rtol: float, atol: float) -> str
         return f"{a.size} vs {b.size} numbers"
     if a.size == 0:
         return None
-    both_nan = np.isnan(a) & np.isnan(b)
-    diff = np.where(both_nan, 0.0, np.abs(a - b))
+    same = (np.isnan(a) & np.isnan(b)) | (a == b)  # equal infinities too (inf - inf is nan)
+    with np.errstate(invalid="ignore"):
+        diff = np.where(same, 0.0, np.abs(a - b))
     bound = atol + rtol * np.maximum(np.abs(a), np.abs(b))
     bad = ~(diff <= bound)
     if not bad.any():
