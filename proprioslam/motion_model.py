@@ -32,7 +32,7 @@ import importlib.machinery
 import importlib.util
 import math
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +41,7 @@ from numba import njit
 from proprioslam.anchors import detect_reference_points, window_variance
 from proprioslam.robot import RobotModel, relative
 
-__all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion"]
+__all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion", "slip_sigma"]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
 
@@ -123,6 +123,14 @@ class MotionModelConfig:
     # edges: NEES mean 3.90 at 0.001, 2.84 at 0.0013, 2.36 at 0.0015 (median 2.41/1.88/1.54);
     # 0.0013 is the honest mean, node RMSE 0.065 -> 0.061 m
     slip_sigma_m: float = 0.0013
+    # The calibration above is for the gait's anchoring at wall friction 0.3-0.9. Where anchors
+    # slip more, their disagreement in the pose fit shows it: the slip term is at least this
+    # many times the run's 90th-percentile fit residual (m), per sqrt(m) travelled. 1.5 keeps
+    # 0.0013 on 21 of 30 runs at friction 0.3-0.9 (residual p90 ~0.9 mm; the others get
+    # 0.0014-0.0023; IoU means within 0.001) and gives 0.0075-0.011 at friction 0.1, where the
+    # fixed term gated correct matches: IoU 0.554 -> 0.716, ATE 0.324 -> 0.260 m (five runs;
+    # session 4, issue 8's note). 0 turns it off.
+    slip_sigma_per_fit_residual: float = 1.5
     # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
     # has slipped: it leaves the fit and is anchored again where it now is. Off by default:
     # at 5 mm, optimised ATE 0.324 -> 0.299 m (friction 0.1) and 0.037 -> 0.032 m (0.3/0.6,
@@ -135,6 +143,14 @@ class MotionModelConfig:
     checkpoint_every: int = 256  # samples between stored covariance states (odometry restarts)
 
     def __post_init__(self) -> None:
+        if not (
+            self.slip_sigma_per_fit_residual >= 0
+            and math.isfinite(self.slip_sigma_per_fit_residual)
+        ):
+            raise ValueError(
+                "slip_sigma_per_fit_residual must be a finite number >= 0, got "
+                f"{self.slip_sigma_per_fit_residual!r}"
+            )
         if not self.slip_reject_m > 0:
             raise ValueError(f"slip_reject_m must be > 0 (inf: never), got {self.slip_reject_m!r}")
         if self.window < 2 or self.min_hold < 1 or self.neighbourhood < 0 or self.max_average < 1:
@@ -177,6 +193,7 @@ class MotionEstimate:
     fit_rms: np.ndarray  # (N,) m, residual of the pose fit (nan with < 2 anchors): slip shows
     reanchored: np.ndarray  # (N,) int: reference points that slipped (left the fit) there
     joint_noise_rad: float  # the joint-angle noise the covariance was propagated with
+    slip_sigma_m: float  # the anchor-slip term it was propagated with (`slip_sigma`)
     n_warmup: int  # leading samples before the first reference point was active
     config: MotionModelConfig
     _propagator: _Propagator = field(repr=False)
@@ -234,14 +251,31 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     sigma = cfg.joint_noise_rad
     if sigma is None:
         sigma = estimate_joint_noise(q, active, cfg, variance=var)
-    prop = _Propagator(t, tr, body, float(sigma), cfg)
+    slip = slip_sigma(tr.fit_rms, cfg)
+    prop = _Propagator(t, tr, body, float(sigma), replace(cfg, slip_sigma_m=slip))
     prop.forward()
     return MotionEstimate(
         t=t, poses=poses, active=active, established=tr.established,
         reference_points=tr.reference_points, gap=gap, n_gaps=n_gaps, single=tr.single,
         n_anchors=tr.n_anchors, fit_rms=tr.fit_rms, reanchored=tr.reanchored,
-        joint_noise_rad=float(sigma), n_warmup=n_warmup, config=cfg, _propagator=prop,
+        joint_noise_rad=float(sigma), slip_sigma_m=slip, n_warmup=n_warmup, config=cfg,
+        _propagator=prop,
     )  # fmt: skip
+
+
+def slip_sigma(fit_rms: np.ndarray, cfg: MotionModelConfig) -> float:
+    """The anchor-slip term of the odometry covariance for this run, m per sqrt(m).
+
+    ``cfg.slip_sigma_m`` is calibrated where the gait anchors well; anchors that slip more also
+    disagree more with each other in the pose fit, so the term grows with the run's
+    90th-percentile fit residual (`MotionModelConfig.slip_sigma_per_fit_residual`).
+    """
+    r = np.asarray(fit_rms, dtype=float)
+    r = r[np.isfinite(r)]
+    k = cfg.slip_sigma_per_fit_residual
+    if not (k > 0 and r.size):
+        return float(cfg.slip_sigma_m)
+    return max(float(cfg.slip_sigma_m), k * float(np.percentile(r, 90)))
 
 
 def estimate_joint_noise(

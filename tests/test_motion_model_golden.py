@@ -23,7 +23,12 @@ from proprioslam.robot import RobotModel
 GOLDEN = Path(__file__).parent / "data" / "motion_model_golden.npz"
 CONFIGS = {
     # the defaults when the file was made
-    "default": MotionModelConfig(slip_sigma_m=0.0005, neighbourhood=4, slip_reject_m=math.inf),
+    "default": MotionModelConfig(
+        slip_sigma_m=0.0005,
+        neighbourhood=4,
+        slip_reject_m=math.inf,
+        slip_sigma_per_fit_residual=0.0,
+    ),
     "fixed": MotionModelConfig(
         joint_noise_rad=0.002,
         checkpoint_every=64,
@@ -31,6 +36,7 @@ CONFIGS = {
         slip_sigma_m=0.0005,
         neighbourhood=4,
         slip_reject_m=math.inf,
+        slip_sigma_per_fit_residual=0.0,
     ),
 }
 
@@ -76,7 +82,12 @@ def test_single_anchor_gap_and_promotion_match_the_python_implementation(golden)
     n = act.shape[0]
     t = golden["t"][:n]
     body = RobotModel().joint_positions(golden["measured"][:n])
-    cfg = MotionModelConfig(joint_noise_rad=0.003, checkpoint_every=32, slip_sigma_m=0.0005)
+    cfg = MotionModelConfig(
+        joint_noise_rad=0.003,
+        checkpoint_every=32,
+        slip_sigma_m=0.0005,
+        slip_sigma_per_fit_residual=0.0,
+    )
     tr = _trace(t, body, act, cfg.max_average)
     assert tr.single.sum() == 10 and tr.gap.sum() == 51  # the branches this case is for
     np.testing.assert_array_equal(tr.single, golden["crafted_single"])

@@ -53,3 +53,32 @@ def test_slip_reject_must_be_positive() -> None:
     with pytest.raises(ValueError, match="slip_reject_m"):
         MotionModelConfig(slip_reject_m=0.0)
     assert MotionModelConfig().slip_reject_m == math.inf
+
+
+def test_slip_term_grows_with_the_fit_residual_only_above_the_floor() -> None:
+    from proprioslam.motion_model import slip_sigma
+
+    cfg = MotionModelConfig()
+    calm = np.full(100, 0.0005)  # 0.5 mm residuals: anchors agree, the calibrated floor holds
+    assert slip_sigma(calm, cfg) == cfg.slip_sigma_m
+    rng = np.random.default_rng(5)
+    slippy = np.r_[rng.uniform(0.0, 0.004, 90), np.full(10, 0.006), np.full(5, np.nan)]
+    p90 = float(np.percentile(slippy[np.isfinite(slippy)], 90))
+    assert slip_sigma(slippy, cfg) == pytest.approx(cfg.slip_sigma_per_fit_residual * p90)
+    off = MotionModelConfig(slip_sigma_per_fit_residual=0.0)
+    assert slip_sigma(slippy, off) == off.slip_sigma_m
+    assert slip_sigma(np.full(4, np.nan), cfg) == cfg.slip_sigma_m  # no fit at all
+
+
+def test_a_slippier_run_gets_a_wider_odometry_covariance() -> None:
+    from synthetic_concertina import make_concertina
+
+    from proprioslam.motion_model import estimate_motion
+
+    s = make_concertina(cycles=2, noise_rad=math.radians(0.5), seed=7)
+    calm = estimate_motion(s.run, MotionModelConfig(slip_sigma_per_fit_residual=0.0))
+    scaled = estimate_motion(s.run, MotionModelConfig(slip_sigma_per_fit_residual=50.0))
+    assert scaled.slip_sigma_m > calm.slip_sigma_m == MotionModelConfig().slip_sigma_m
+    n = len(calm.t)
+    assert np.trace(scaled.odometry(0, n - 1)[1]) > np.trace(calm.odometry(0, n - 1)[1])
+    np.testing.assert_array_equal(scaled.poses, calm.poses)  # only the covariance changes
