@@ -21,18 +21,7 @@ import time
 from pathlib import Path
 
 NORMAL = "from proprioslam.cli import app; app()"
-FAST_EXIT = """
-import os, sys
-from proprioslam.cli import app
-try:
-    app()
-    code = 0
-except SystemExit as exc:
-    code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-sys.stdout.flush()
-sys.stderr.flush()
-os._exit(code)
-"""
+FAST_EXIT = "from proprioslam.cli import console_main; console_main()"  # the installed command
 
 
 def wall_of(code: str, log: Path, out: Path) -> float:
