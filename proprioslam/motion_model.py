@@ -134,8 +134,9 @@ class MotionModelConfig:
     # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
     # has slipped: it leaves the fit and is anchored again where it now is. Off by default:
     # at 5 mm, optimised ATE 0.324 -> 0.299 m (friction 0.1) and 0.037 -> 0.032 m (0.3/0.6,
-    # ten runs), nine dev runs unchanged, but contact precision 0.935 -> 0.909 on the ten
-    # (session 4, issue 8's note)
+    # ten runs), nine dev runs unchanged, but contact precision 0.935 -> 0.909 on the ten,
+    # all without the residual-scaled slip term above; with it, friction 0.1 gains nothing
+    # (IoU 0.716 -> 0.695; session 4, issue 8's note)
     slip_reject_m: float = math.inf
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
