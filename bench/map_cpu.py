@@ -24,6 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from proprioslam.atomic import atomic_write_text
+
 _CHILD = r"""
 import json, sys, time
 from contextlib import contextmanager
@@ -119,9 +121,7 @@ def main() -> None:
         "  " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))
     )
     if args.json:
-        tmp = args.json.with_name(f".{args.json.name}.tmp")
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
-        os.replace(tmp, args.json)
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
 
 
