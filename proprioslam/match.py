@@ -889,10 +889,18 @@ def _model_covariance(
     eps = cfg.control_point_sigma_m
     if not eps > 0.0:
         return np.zeros((3, 3))
-    problem.evaluate(xi)
-    foot_arc, _, _, rot, e = problem._aux
-    s_samp = problem._s_samp
-    n, k = problem.n, problem.k
+    g = _control_point_design(problem, xi, a, b, cfg)
+    if g is None:
+        return np.zeros((3, 3))
+    response = cov @ (jac * weights[:, None]).T  # d xi / d r, (3, 2nk)
+    sens = response @ g.reshape(g.shape[0] * g.shape[1], g.shape[2])
+    model = eps**2 * sens @ sens.T
+    return 0.5 * (model + model.T)
+
+
+def _control_point_bases(a: Contours, b: Contours, cfg: MatchConfig) -> tuple[dict, dict, int]:
+    """Per (pose, curve): the grid and bend-scaled spline weights of its control points, its
+    first column in the design matrix; and the number of columns."""
     bases, cols, ncols = {}, {}, 0
     for pose, contours in ((0, a), (1, b)):
         for c, (pts, curve) in enumerate(
@@ -906,15 +914,144 @@ def _model_covariance(
                 bases[pose, c] = (grid, basis * scale)
                 cols[pose, c] = ncols
                 ncols += 2 * basis.shape[1]
+    return bases, cols, ncols
+
+
+def _control_point_design(
+    problem: _Problem, xi: np.ndarray, a: Contours, b: Contours, cfg: MatchConfig
+) -> np.ndarray | None:
+    """d residual / d control points, ``(2n, k, columns)`` (None: no usable control points).
+
+    The spline weights at every sample's and foot's arc length are interpolated by a compiled
+    kernel that computes exactly what ``np.interp`` computes, column by column (the same
+    bracketing knot, the same slope and formula): `_control_point_design_numpy` is the
+    readable reference, and a test holds the two equal bit for bit.
+    """
+    problem.evaluate(xi)
+    foot_arc, _, _, rot, e = problem._aux
+    s_samp = problem._s_samp
+    n, k = problem.n, problem.k
+    bases, cols, ncols = _control_point_bases(a, b, cfg)
     if ncols == 0:
-        return np.zeros((3, 3))
-    g = np.zeros((2 * n, k, ncols))
+        return None
+    keys = list(bases)
+    n_grid = max(bases[key][0].shape[0] for key in keys)
+    width = max(bases[key][1].shape[1] for key in keys)
+    grids = np.zeros((len(keys), n_grid))
+    weights = np.zeros((len(keys), n_grid, width))
+    key_len = np.zeros(len(keys), dtype=np.int64)
+    key_m = np.zeros(len(keys), dtype=np.int64)
+    key_col = np.zeros(len(keys), dtype=np.int64)
+    for q, key in enumerate(keys):
+        grid, basis = bases[key]
+        grids[q, : grid.shape[0]] = grid
+        weights[q, : grid.shape[0], : basis.shape[1]] = basis
+        key_len[q], key_m[q], key_col[q] = grid.shape[0], basis.shape[1], cols[key]
+    index = {key: q for q, key in enumerate(keys)}
+    n_entries = 4 * n
+    entry_key = np.full(n_entries, -1, dtype=np.int64)
+    entry_arc = np.zeros((n_entries, k))
+    entry_sign = np.zeros(n_entries)
+    entry_er = np.zeros((n_entries, k, 2))
     eye = np.eye(2)
     for row in range(2 * n):
         c = row % n
         other = problem.swap[row]
         # dr = e . (d sample - d foot): the sample moves with its own curve, the foot with
         # the other one; each displacement is rotated into a's frame if it belongs to b.
+        for side, (pose_is_b, arc, sign) in enumerate(
+            (
+                (bool(problem.on_b[row]), s_samp[row], 1.0),
+                (bool(problem.on_b[other]), foot_arc[row], -1.0),
+            )
+        ):
+            key = (int(pose_is_b), c)
+            if key not in index:
+                continue
+            ent = 2 * row + side
+            entry_key[ent] = index[key]
+            entry_arc[ent] = arc
+            entry_sign[ent] = sign
+            entry_er[ent] = e[row] @ (rot if pose_is_b else eye)  # e in the curve's own frame
+    g = np.zeros((2 * n, k, ncols))
+    _design_kernel(
+        g, entry_key, entry_arc, entry_sign, entry_er, grids, weights, key_len, key_m, key_col
+    )
+    return g
+
+
+@njit(cache=True)
+def _design_kernel(
+    g, entry_key, entry_arc, entry_sign, entry_er, grids, weights, key_len, key_m, key_col
+):  # pragma: no cover - compiled; _control_point_design_numpy is the reference
+    """Fill ``g`` as `_control_point_design_numpy` does; ``np.interp``'s arithmetic exactly."""
+    for ent in range(entry_key.shape[0]):
+        q = entry_key[ent]
+        if q < 0:
+            continue
+        row = ent // 2
+        n_grid, m, c0 = key_len[q], key_m[q], key_col[q]
+        xp = grids[q]
+        sign = entry_sign[ent]
+        for i in range(entry_arc.shape[1]):
+            x = entry_arc[ent, i]
+            ex = sign * entry_er[ent, i, 0]
+            ey = sign * entry_er[ent, i, 1]
+            # np.interp: the knot j with xp[j] <= x < xp[j + 1]
+            if math.isnan(x):
+                j = -2
+            elif x > xp[n_grid - 1]:
+                j = n_grid
+            elif x < xp[0]:
+                j = -1
+            else:
+                lo, hi = 0, n_grid - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[-1]
+                if x >= xp[hi]:
+                    lo = hi
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if xp[mid] <= x:
+                        lo = mid
+                    else:
+                        hi = mid
+                j = lo
+            for col in range(m):
+                if j == -2:
+                    w = x
+                elif j == -1:
+                    w = weights[q, 0, col]
+                elif j >= n_grid - 1:
+                    w = weights[q, n_grid - 1, col]
+                elif xp[j] == x:
+                    w = weights[q, j, col]
+                else:
+                    y0, y1 = weights[q, j, col], weights[q, j + 1, col]
+                    slope = (y1 - y0) / (xp[j + 1] - xp[j])
+                    w = slope * (x - xp[j]) + y0
+                    if math.isnan(w):
+                        w = slope * (x - xp[j + 1]) + y1
+                        if math.isnan(w) and y0 == y1:
+                            w = y0
+                g[row, i, c0 + 2 * col] += ex * w
+                g[row, i, c0 + 2 * col + 1] += ey * w
+
+
+def _control_point_design_numpy(
+    problem: _Problem, xi: np.ndarray, a: Contours, b: Contours, cfg: MatchConfig
+) -> np.ndarray | None:
+    """`_control_point_design` in numpy, one ``np.interp`` per weight column (tests)."""
+    problem.evaluate(xi)
+    foot_arc, _, _, rot, e = problem._aux
+    s_samp = problem._s_samp
+    n, k = problem.n, problem.k
+    bases, cols, ncols = _control_point_bases(a, b, cfg)
+    if ncols == 0:
+        return None
+    g = np.zeros((2 * n, k, ncols))
+    eye = np.eye(2)
+    for row in range(2 * n):
+        c = row % n
+        other = problem.swap[row]
         for pose_is_b, arc, sign in (
             (bool(problem.on_b[row]), s_samp[row], 1.0),
             (bool(problem.on_b[other]), foot_arc[row], -1.0),
@@ -928,10 +1065,7 @@ def _model_covariance(
             c0 = cols[key]
             g[row, :, c0 : c0 + 2 * w_cp.shape[1] : 2] += sign * er[:, :1] * w_cp
             g[row, :, c0 + 1 : c0 + 2 * w_cp.shape[1] : 2] += sign * er[:, 1:] * w_cp
-    response = cov @ (jac * weights[:, None]).T  # d xi / d r, (3, 2nk)
-    sens = response @ g.reshape(2 * n * k, ncols)
-    model = eps**2 * sens @ sens.T
-    return 0.5 * (model + model.T)
+    return g
 
 
 def _covariance(info: np.ndarray, cfg: MatchConfig) -> np.ndarray:
