@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from proprioslam import contour, match, motion_model, stable_pose
 from proprioslam.atomic import atomic_write, atomic_write_text
 from proprioslam.config import MapConfig
 from proprioslam.motion_model import estimate_motion
@@ -41,9 +42,19 @@ STAGES = ("stable_poses", "odometry", "contour_matching")
 DEFAULT_LOG = Path(__file__).parent / "results" / "logs" / "tube_L20_seed0.mcap"
 
 
+def clear_caches() -> None:
+    """Empty the stages' content caches (functools.lru_cache), so that every repeat pays what
+    one `proprioslam map` process pays: a cache filled by an earlier repeat would hide work."""
+    for module in (contour, match, motion_model, stable_pose):
+        for value in vars(module).values():
+            if callable(getattr(value, "cache_clear", None)):
+                value.cache_clear()
+
+
 def run_stages(run, cfg: MapConfig) -> tuple[dict[str, float], dict]:
     """One pass of the three stages from a fresh motion estimate: (CPU s per stage, outputs)."""
     motion = estimate_motion(run, cfg.motion_model)
+    clear_caches()
     cpu: dict[str, float] = {}
     c0 = time.process_time()
     poses = detect_stable_poses(run, motion, cfg.stable_pose, cfg.contour)

@@ -470,14 +470,9 @@ class _Problem:
         self.k = k
         self.b_front = b_front
         self.n = len(curves_a)
-        pa, pb = _Polylines(list(curves_a)), _Polylines(list(curves_b))
-        self.pa, self.pb = pa, pb
         # Own-frame polylines stacked as [front; back] so that findSections is one call.
-        front, back = (pb, pa) if b_front else (pa, pb)
-        self.stack = _Polylines(
-            [front.pts[i, : front.last[i] + 1] for i in range(self.n)]
-            + [back.pts[i, : back.last[i] + 1] for i in range(self.n)]
-        )
+        front, back = (curves_b, curves_a) if b_front else (curves_a, curves_b)
+        self.stack = _Polylines(list(front) + list(back))
         st = self.stack
         self.on_b = np.r_[np.full(self.n, b_front), np.full(self.n, not b_front)]  # rows of b
         self.swap = np.r_[np.arange(self.n, 2 * self.n), np.arange(self.n)]  # [back; front]
@@ -487,6 +482,18 @@ class _Problem:
         self.n_evals = 0
         self._key: bytes | None = None
         self._val: tuple | None = None
+        self._theta = 0.0  # heading of the last evaluation
+        self._aux_arrays: tuple | None = None
+
+    @property
+    def _aux(self) -> tuple:
+        """(foot arc lengths, moving points, row signs, rotation, unit residual directions)
+        of the last evaluation; the rotation and signs only built when asked for."""
+        foot_arc, moving, e = self._aux_arrays
+        c, s = math.cos(self._theta), math.sin(self._theta)
+        rot = np.array([[c, -s], [s, c]])
+        sign = np.where(self.on_b, 1.0, -1.0)[:, None]
+        return foot_arc, moving, sign, rot, e
 
     def evaluate(self, xi: np.ndarray):
         """Residuals (2kn,), Jacobian (2kn, 3), weights (2kn,), shortest section length."""
@@ -500,13 +507,10 @@ class _Problem:
             st.pts, st.u, st.arc, st.length, st.total, st.last, self.on_b, self.swap,
             self.end_idx, self.frac, n, xi,
         )  # fmt: skip
-        c, s = math.cos(xi[2]), math.sin(xi[2])
-        rot = np.array([[c, -s], [s, c]])
-        sign = np.where(self.on_b, 1.0, -1.0)[:, None]
         w = np.repeat(lengths / (2.0 * k), k)
         val = (r.ravel(), jac.reshape(-1, 3), w, float(lengths.min()))
-        self._key, self._val = key, val
-        self._aux = (foot_arc, moving, sign, rot, e)
+        self._key, self._val, self._theta = key, val, float(xi[2])
+        self._aux_arrays = (foot_arc, moving, e)
         self._s_samp = s_samp
         return val
 
@@ -1185,8 +1189,17 @@ def match_contours(
 
 
 def contour_bend(curve: np.ndarray) -> float:
-    """Total absolute turning of a contour polyline (rad): how much of a bend it spans."""
-    d = np.diff(np.asarray(curve, dtype=float).reshape(-1, 2), axis=0)
+    """Total absolute turning of a contour polyline (rad): how much of a bend it spans.
+
+    Cached by content: the pipeline asks for every stable pose's centreline in each of its
+    matches."""
+    curve = np.ascontiguousarray(curve, dtype=float).reshape(-1, 2)
+    return _contour_bend_cached(curve.tobytes(), curve.shape[0])
+
+
+@functools.lru_cache(maxsize=512)
+def _contour_bend_cached(data: bytes, n_points: int) -> float:
+    d = np.diff(np.frombuffer(data).reshape(n_points, 2), axis=0)
     d = d[np.hypot(d[:, 0], d[:, 1]) > 1e-9]
     if len(d) < 2:
         return 0.0
