@@ -296,26 +296,35 @@ def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compile
     foot = np.empty((n_b, n_m, 2))
     foot_arc = np.empty((n_b, n_m))
     normal = np.empty((n_b, n_m, 2))
+    valid = np.empty(n_s, dtype=np.int64)
+    seg_lo = np.empty(n_s)
+    seg_hi = np.empty(n_s)
     for b in range(n_b):
+        # The segments inside the piece do not depend on the query: list them once, in
+        # order, so that each query visits only them (the others could never be chosen).
+        n_valid = 0
+        for j in range(n_s):
+            lo = max(s0[b] - arc[b, j], 0.0)  # the part of the segment inside the piece
+            hi = min(s1[b] - arc[b, j], length[b, j])
+            seg_lo[j], seg_hi[j] = lo, hi
+            if length[b, j] > 0.0 and hi >= lo:
+                valid[n_valid] = j
+                n_valid += 1
         for i in range(n_m):
             px, py = x[b, i, 0], x[b, i, 1]
             best, best_d2, best_tau = 0, np.inf, 0.0
-            first_tau = 0.0
-            for j in range(n_s):
-                lo = max(s0[b] - arc[b, j], 0.0)  # the part of the segment inside the piece
-                hi = min(s1[b] - arc[b, j], length[b, j])
+            for v in range(n_valid):
+                j = valid[v]
                 rx, ry = px - a[b, j, 0], py - a[b, j, 1]
                 proj = rx * u[b, j, 0] + ry * u[b, j, 1]
-                tau = min(max(proj, lo), hi)
-                if j == 0:
-                    first_tau = tau
-                if not (length[b, j] > 0.0 and hi >= lo):
-                    continue
+                tau = min(max(proj, seg_lo[j]), seg_hi[j])
                 d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
                 if d2 < best_d2:
                     best, best_d2, best_tau = j, d2, tau
             if best_d2 == np.inf:  # no segment inside the piece: as numpy's argmin, the first
-                best_tau = first_tau
+                rx, ry = px - a[b, 0, 0], py - a[b, 0, 1]
+                proj = rx * u[b, 0, 0] + ry * u[b, 0, 1]
+                best_tau = min(max(proj, seg_lo[0]), seg_hi[0])
             ux, uy = u[b, best, 0], u[b, best, 1]
             foot[b, i, 0] = a[b, best, 0] + best_tau * ux
             foot[b, i, 1] = a[b, best, 1] + best_tau * uy
