@@ -276,7 +276,7 @@ def find_sinusoid_features(
     joints = robot.joint_positions(q)  # (n-1, 2), head joint first
     idx = np.arange(robot.n_joints, dtype=float)
     body = CubicSpline(idx, joints, bc_type="natural")  # smooth body curve over joint index
-    corners = robot.segment_corners(q)  # (n, 4, 2) footprints
+    corners = robot.segment_corners(q) if cfg.apex == "corners" else None  # (n, 4, 2)
 
     runs = _bent_runs(q, cfg.dead_band_rad, cfg.min_run_joints)
     # Inflection between consecutive opposite runs: linear zero crossing of q.
@@ -293,6 +293,7 @@ def find_sinusoid_features(
     peaks: list[tuple[float, np.ndarray]] = []
     troughs: list[tuple[float, np.ndarray]] = []
     last = float(robot.n_joints - 1)
+    halfwaves = []  # (sign, lo, hi, samples of the body curve's parameter)
     for r, (_, _, sgn) in enumerate(runs):
         lo = inflections[r - 1] if r > 0 else None
         hi = inflections[r] if r < len(runs) - 1 else None
@@ -303,7 +304,16 @@ def find_sinusoid_features(
         if hi - lo < 1e-9:
             continue
         s = np.linspace(lo, hi, max(3, int(np.ceil((hi - lo) * cfg.body_samples_per_segment))))
-        pts = body(s)
+        halfwaves.append((sgn, lo, hi, s))
+    infl_idx = np.sort(np.asarray(inflections, dtype=float))[::-1]
+    # The body curve at every half-wave's samples and the inflections in one evaluation (a
+    # spline is evaluated point by point: the same values as one call per half-wave).
+    all_s = np.concatenate([hw[3] for hw in halfwaves] + [infl_idx])
+    all_pts = body(all_s).reshape(-1, 2)
+    start = 0
+    for sgn, lo, hi, s in halfwaves:
+        pts = all_pts[start : start + s.size]
+        start += s.size
         chord = pts[-1] - pts[0]
         length = float(np.hypot(*chord))
         if length < 1e-9:
@@ -337,8 +347,7 @@ def find_sinusoid_features(
 
     peak_pts, peak_idx = _tail_first(peaks)
     trough_pts, trough_idx = _tail_first(troughs)
-    infl_idx = np.sort(np.asarray(inflections, dtype=float))[::-1]
-    infl_pts = body(infl_idx).reshape(-1, 2) if infl_idx.size else np.zeros((0, 2))
+    infl_pts = all_pts[start:] if infl_idx.size else np.zeros((0, 2))
     return SinusoidFeatures(peak_pts, trough_pts, infl_pts, peak_idx, trough_idx, infl_idx)
 
 
@@ -387,14 +396,14 @@ def offset_contour(centre: np.ndarray, points: np.ndarray, spacing: float = 0.02
     seg, length = seg[keep], length[keep]
     start = centre[:-1][keep]
     u = seg / length[:, None]
-    arc = np.r_[0.0, np.cumsum(length)]
+    arc = np.concatenate(([0.0], np.cumsum(length)))
     # Closest point of every apex on the centreline (all segments at once).
     rel = points[:, None, :] - start[None]
     tau = np.clip(np.einsum("psk,sk->ps", rel, u), 0.0, length)
     foot = start[None] + tau[..., None] * u[None]
     j = np.argmin(np.hypot(*(points[:, None, :] - foot).transpose(2, 0, 1)), axis=1)
     s_k = arc[j] + tau[np.arange(len(points)), j]
-    normal = np.c_[-u[:, 1], u[:, 0]]
+    normal = np.column_stack((-u[:, 1], u[:, 0]))
     d_k = np.einsum("pk,pk->p", points - foot[np.arange(len(points)), j], normal[j])
     if np.any(np.diff(s_k) <= 1e-6):
         raise ContourError("apexes do not follow the centreline from tail to head")
@@ -405,22 +414,22 @@ def offset_contour(centre: np.ndarray, points: np.ndarray, spacing: float = 0.02
     # Vertex normals of the centreline (mean of the adjacent segments' directions).
     tv = np.vstack([u[:1], u[:-1] + u[1:], u[-1:]])
     tv /= np.hypot(tv[:, 0], tv[:, 1])[:, None]
-    nv = np.c_[-tv[:, 1], tv[:, 0]]
+    nv = np.column_stack((-tv[:, 1], tv[:, 0]))
     inner = (arc > s_k[0]) & (arc < s_k[-1])
     ss = np.union1d(arc[inner], s_k)
-    cx = np.interp(ss, arc, np.r_[start[:, 0], centre[-1, 0]])
-    cy = np.interp(ss, arc, np.r_[start[:, 1], centre[-1, 1]])
+    cx = np.interp(ss, arc, np.concatenate((start[:, 0], centre[-1:, 0])))
+    cy = np.interp(ss, arc, np.concatenate((start[:, 1], centre[-1:, 1])))
     nx, ny = np.interp(ss, arc, nv[:, 0]), np.interp(ss, arc, nv[:, 1])
     nn = np.hypot(nx, ny)
     d = offset(ss)
-    out = np.c_[cx + d * nx / nn, cy + d * ny / nn]
+    out = np.column_stack((cx + d * nx / nn, cy + d * ny / nn))
     at = np.searchsorted(ss, s_k)
     out[at] = points  # exactly through the apexes
     # Outside a bend the wall is longer than the centreline: resample to the spacing.
-    arc_w = np.r_[0.0, np.cumsum(np.hypot(*np.diff(out, axis=0).T))]
+    arc_w = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(out, axis=0).T))))
     n = max(2, int(np.ceil(arc_w[-1] / spacing)) + 1)
     sw = np.union1d(np.linspace(0.0, arc_w[-1], n), arc_w[at])
-    return np.c_[np.interp(sw, arc_w, out[:, 0]), np.interp(sw, arc_w, out[:, 1])]
+    return np.column_stack((np.interp(sw, arc_w, out[:, 0]), np.interp(sw, arc_w, out[:, 1])))
 
 
 def extract_contours(
