@@ -289,8 +289,17 @@ def _closest(x, a, u, arc, length, s0, s1):
     )
 
 
+_CHUNK = 8  # segments per bounding box of the closest-point search
+
+
 @njit(cache=True)
 def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compiled
+    """See `_closest`. The search visits the segments in order and keeps the first strict
+    minimum of the computed squared distance, as a plain scan does, but skips runs of
+    `_CHUNK` segments whose bounding box is farther than a distance already reached (the
+    previous query's segment or the best so far), by a margin far above rounding: a skipped
+    segment's computed distance exceeds the final minimum, so the result is the plain scan's,
+    bit for bit (tests/test_match_closest.py compares with the numpy formula)."""
     n_b, n_m = x.shape[0], x.shape[1]
     n_s = length.shape[1]
     foot = np.empty((n_b, n_m, 2))
@@ -299,6 +308,9 @@ def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compile
     valid = np.empty(n_s, dtype=np.int64)
     seg_lo = np.empty(n_s)
     seg_hi = np.empty(n_s)
+    n_chunk_max = (n_s + _CHUNK - 1) // _CHUNK
+    box = np.empty((n_chunk_max, 4))  # x min, x max, y min, y max of a chunk's segments
+    box_size = np.empty(n_chunk_max)  # largest |coordinate| in it (for the margin)
     for b in range(n_b):
         # The segments inside the piece do not depend on the query: list them once, in
         # order, so that each query visits only them (the others could never be chosen).
@@ -310,21 +322,50 @@ def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compile
             if length[b, j] > 0.0 and hi >= lo:
                 valid[n_valid] = j
                 n_valid += 1
+        n_chunk = (n_valid + _CHUNK - 1) // _CHUNK
+        for c in range(n_chunk):
+            x0, x1, y0, y1 = np.inf, -np.inf, np.inf, -np.inf
+            for v in range(c * _CHUNK, min((c + 1) * _CHUNK, n_valid)):
+                j = valid[v]
+                for e in range(j, j + 2):  # both ends of segment j
+                    x0, x1 = min(x0, a[b, e, 0]), max(x1, a[b, e, 0])
+                    y0, y1 = min(y0, a[b, e, 1]), max(y1, a[b, e, 1])
+            box[c, 0], box[c, 1], box[c, 2], box[c, 3] = x0, x1, y0, y1
+            box_size[c] = max(max(abs(x0), abs(x1)), max(abs(y0), abs(y1)))
+        prev = valid[0] if n_valid else 0
         for i in range(n_m):
             px, py = x[b, i, 0], x[b, i, 1]
             best, best_d2, best_tau = 0, np.inf, 0.0
-            for v in range(n_valid):
-                j = valid[v]
-                rx, ry = px - a[b, j, 0], py - a[b, j, 1]
-                proj = rx * u[b, j, 0] + ry * u[b, j, 1]
-                tau = min(max(proj, seg_lo[j]), seg_hi[j])
-                d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
-                if d2 < best_d2:
-                    best, best_d2, best_tau = j, d2, tau
+            # an upper bound of the minimum: the previous query's segment (queries are in
+            # order along a curve, so it is usually near)
+            bound = np.inf
+            if n_valid:
+                rx, ry = px - a[b, prev, 0], py - a[b, prev, 1]
+                proj = rx * u[b, prev, 0] + ry * u[b, prev, 1]
+                tau = min(max(proj, seg_lo[prev]), seg_hi[prev])
+                bound = rx * rx + ry * ry + tau * (tau - 2.0 * proj)
+            p_size = max(abs(px), abs(py))
+            for c in range(n_chunk):
+                dx = max(box[c, 0] - px, 0.0, px - box[c, 1])
+                dy = max(box[c, 2] - py, 0.0, py - box[c, 3])
+                scale = max(p_size, box_size[c]) + 1.0
+                margin = 1e-9 * scale * scale  # rounding of these sums is ~1e-15 scale^2
+                if dx * dx + dy * dy > min(bound, best_d2) + margin:
+                    continue
+                for v in range(c * _CHUNK, min((c + 1) * _CHUNK, n_valid)):
+                    j = valid[v]
+                    rx, ry = px - a[b, j, 0], py - a[b, j, 1]
+                    proj = rx * u[b, j, 0] + ry * u[b, j, 1]
+                    tau = min(max(proj, seg_lo[j]), seg_hi[j])
+                    d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
+                    if d2 < best_d2:
+                        best, best_d2, best_tau = j, d2, tau
             if best_d2 == np.inf:  # no segment inside the piece: as numpy's argmin, the first
                 rx, ry = px - a[b, 0, 0], py - a[b, 0, 1]
                 proj = rx * u[b, 0, 0] + ry * u[b, 0, 1]
                 best_tau = min(max(proj, seg_lo[0]), seg_hi[0])
+            else:
+                prev = best
             ux, uy = u[b, best, 0], u[b, best, 1]
             foot[b, i, 0] = a[b, best, 0] + best_tau * ux
             foot[b, i, 1] = a[b, best, 1] + best_tau * uy

@@ -77,3 +77,42 @@ def test_design_matrix_equals_numpy_reference_bitwise():
                 assert got.tobytes() == want.tobytes()
                 checked += 1
     assert checked == 12
+
+
+def test_pruned_closest_search_equals_a_plain_scan_bitwise():
+    """The closest-point kernel skips far segment runs; on long curves and queries near and
+    far from them (where runs are skipped) it must still pick what a plain scan picks."""
+    from proprioslam.match import _closest
+
+    rng = np.random.default_rng(5)
+    for case in range(40):
+        b, m, s = 3, 25, 300
+        steps = rng.normal(0.0, 0.02, (b, s + 1, 2)) + np.array([0.02, 0.0])
+        a = np.cumsum(steps, axis=1) + rng.normal(0.0, 5.0, (b, 1, 2))
+        if case % 4 == 0:
+            a[:, 120] = a[:, 119]  # a zero-length segment
+        seg = np.diff(a, axis=1)
+        length = np.hypot(seg[..., 0], seg[..., 1])
+        u = seg / np.where(length > 0.0, length, np.inf)[..., None]
+        arc = np.concatenate([np.zeros((b, 1)), np.cumsum(length, 1)], 1)
+        s0 = rng.uniform(0.0, 0.5, b) * arc[:, -1]
+        s1 = s0 + rng.uniform(0.1, 0.6, b) * arc[:, -1]
+        pick = rng.integers(0, s, (b, m))
+        x = a[np.arange(b)[:, None], pick] + rng.normal(0.0, 0.05 if case % 2 else 2.0, (b, m, 2))
+        got = _closest(x, a, u, arc, length, s0, s1)
+        # plain scan: every segment, first strict minimum (numpy argmin of the same formula)
+        a0, start = a[:, :-1], arc[:, :-1]
+        lo = np.maximum(s0[:, None] - start, 0.0)
+        hi = np.minimum(s1[:, None] - start, length)
+        ok = (length > 0.0) & (hi >= lo)
+        rx = x[:, :, None, 0] - a0[:, None, :, 0]
+        ry = x[:, :, None, 1] - a0[:, None, :, 1]
+        proj = rx * u[:, None, :, 0] + ry * u[:, None, :, 1]
+        tau = np.minimum(np.maximum(proj, lo[:, None]), hi[:, None])
+        d2 = np.where(ok[:, None], rx * rx + ry * ry + tau * (tau - 2.0 * proj), np.inf)
+        best = np.argmin(d2, axis=-1)
+        tb = np.take_along_axis(tau, best[..., None], -1)[..., 0]
+        bi = np.arange(b)[:, None]
+        want_arc = start[bi, best] + tb
+        assert got[1].tobytes() == want_arc.tobytes()
+        assert got[0].tobytes() == (a0[bi, best] + tb[..., None] * u[bi, best]).tobytes()
