@@ -825,13 +825,21 @@ def _information(r: np.ndarray, jac: np.ndarray, w: np.ndarray, cfg: MatchConfig
 
 
 def _total_covariance(
-    problem: _Problem, xi: np.ndarray, a: Contours, b: Contours, cfg: MatchConfig, smoothing: float
+    problem: _Problem,
+    xi: np.ndarray,
+    a: Contours,
+    b: Contours,
+    cfg: MatchConfig,
+    smoothing: float,
+    packed: tuple | None = None,
 ) -> np.ndarray:
     """The match covariance at ``xi``: residual noise, control-point error, centre error;
-    normals over chords of +-``smoothing`` (0: exact)."""
+    normals over chords of +-``smoothing`` (0: exact). ``packed``: `_pack_control_points`
+    of (a, b), when the caller has it."""
     r, jac, w = _jacobian_at(problem, xi, smoothing)
     cov = _covariance(_information(r, jac, w, cfg), cfg)
-    cov = cov + _model_covariance(problem, xi, cov, _information_weights(r, w, cfg), jac, a, b, cfg)
+    weights = _information_weights(r, w, cfg)
+    cov = cov + _model_covariance(problem, xi, cov, weights, jac, a, b, cfg, packed)
     return _with_rotation_centre_error(cov, cfg.rotation_centre_sigma_m)
 
 
@@ -928,6 +936,7 @@ def _model_covariance(
     a: Contours,
     b: Contours,
     cfg: MatchConfig,
+    packed: tuple | None = None,
 ) -> np.ndarray:
     """Covariance of the fit caused by errors of the contours' control points.
 
@@ -943,7 +952,7 @@ def _model_covariance(
     eps = cfg.control_point_sigma_m
     if not eps > 0.0:
         return np.zeros((3, 3))
-    g = _control_point_design(problem, xi, a, b, cfg)
+    g = _control_point_design(problem, xi, a, b, cfg, packed)
     if g is None:
         return np.zeros((3, 3))
     response = cov @ (jac * weights[:, None]).T  # d xi / d r, (3, 2nk)
@@ -971,20 +980,9 @@ def _control_point_bases(a: Contours, b: Contours, cfg: MatchConfig) -> tuple[di
     return bases, cols, ncols
 
 
-def _control_point_design(
-    problem: _Problem, xi: np.ndarray, a: Contours, b: Contours, cfg: MatchConfig
-) -> np.ndarray | None:
-    """d residual / d control points, ``(2n, k, columns)`` (None: no usable control points).
-
-    The spline weights at every sample's and foot's arc length are interpolated by a compiled
-    kernel that computes exactly what ``np.interp`` computes, column by column (the same
-    bracketing knot, the same slope and formula): `_control_point_design_numpy` is the
-    readable reference, and a test holds the two equal bit for bit.
-    """
-    problem.evaluate(xi)
-    foot_arc, _, _, rot, e = problem._aux
-    s_samp = problem._s_samp
-    n, k = problem.n, problem.k
+def _pack_control_points(a: Contours, b: Contours, cfg: MatchConfig) -> tuple | None:
+    """`_control_point_bases` of (a, b) packed into arrays for `_design_kernel` (None: no
+    usable control points). A match asks for its covariance twice with the same contours."""
     bases, cols, ncols = _control_point_bases(a, b, cfg)
     if ncols == 0:
         return None
@@ -1002,6 +1000,33 @@ def _control_point_design(
         weights[q, : grid.shape[0], : basis.shape[1]] = basis
         key_len[q], key_m[q], key_col[q] = grid.shape[0], basis.shape[1], cols[key]
     index = {key: q for q, key in enumerate(keys)}
+    return index, ncols, grids, weights, key_len, key_m, key_col
+
+
+def _control_point_design(
+    problem: _Problem,
+    xi: np.ndarray,
+    a: Contours,
+    b: Contours,
+    cfg: MatchConfig,
+    packed: tuple | None = None,
+) -> np.ndarray | None:
+    """d residual / d control points, ``(2n, k, columns)`` (None: no usable control points).
+
+    The spline weights at every sample's and foot's arc length are interpolated by a compiled
+    kernel that computes exactly what ``np.interp`` computes, column by column (the same
+    bracketing knot, the same slope and formula): `_control_point_design_numpy` is the
+    readable reference, and a test holds the two equal bit for bit.
+    """
+    problem.evaluate(xi)
+    foot_arc, _, _, rot, e = problem._aux
+    s_samp = problem._s_samp
+    n, k = problem.n, problem.k
+    if packed is None:
+        packed = _pack_control_points(a, b, cfg)
+        if packed is None:
+            return None
+    index, ncols, grids, weights, key_len, key_m, key_col = packed
     n_entries = 4 * n
     entry_key = np.full(n_entries, -1, dtype=np.int64)
     entry_arc = np.zeros((n_entries, k))
@@ -1198,7 +1223,10 @@ def match_contours(
         # Directions the contours fix worse than degenerate_sigma, model error included,
         # keep the guess (judged with smoothed normals, blind to millimetre wiggles); the
         # covariance is then taken where the pose ends up.
-        smooth = _total_covariance(problem, xi, a, b, cfg, cfg.degenerate_normal_smoothing_m)
+        packed = _pack_control_points(a, b, cfg) if cfg.control_point_sigma_m > 0.0 else None
+        smooth = _total_covariance(
+            problem, xi, a, b, cfg, cfg.degenerate_normal_smoothing_m, packed
+        )
         bad = _degenerate_directions(np.linalg.inv(smooth), cfg)
         xi, n_degenerate = _remap_degenerate(xi, guess, bad)
         if n_degenerate and _front_is_b(a, b, xi) != problem.b_front:
@@ -1208,7 +1236,7 @@ def match_contours(
         # A remapped direction carries no measurement: exact normals would read one into
         # the contours' wiggles, so the covariance then keeps the smoothed normals.
         smoothing = cfg.degenerate_normal_smoothing_m if n_degenerate else cfg.normal_smoothing_m
-        cov = _total_covariance(problem, xi, a, b, cfg, smoothing)
+        cov = _total_covariance(problem, xi, a, b, cfg, smoothing, packed)
     else:
         n_degenerate, cov = 0, np.diag(np.square(np.asarray(cfg.weak_prior_sigma, dtype=float)))
     r, _, _, overlap = (
