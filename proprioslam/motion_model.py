@@ -777,8 +777,38 @@ def _propagate(
                     for x in range(dim):  # element loop: `mp[a] += w * cov[q]` allocated
                         mp[a, x] += w * cov[q, x]  # a temporary row per term
         block = block_buf[:n_c, :n_c]  # every entry is written below
+        # Entry (a, b): the sum over the support of mp[a, q] m_rows[b, q], plus sigma^2 times
+        # the sum over joints of l_rows[a, q] l_rows[b, q], each in that order from 0. Four
+        # entries of a row are summed side by side: the same additions in the same order,
+        # four independent chains the processor overlaps instead of one dependent chain.
         for a in range(n_c):
-            for b in range(a, n_c):
+            b = a
+            while b + 4 <= n_c:
+                s0 = s1 = s2 = s3 = 0.0
+                for col in range(n_s):
+                    q = supp[col]
+                    v = mp[a, q]
+                    s0 += v * m_rows[b, q]
+                    s1 += v * m_rows[b + 1, q]
+                    s2 += v * m_rows[b + 2, q]
+                    s3 += v * m_rows[b + 3, q]
+                z0 = z1 = z2 = z3 = 0.0
+                for q in range(nj):
+                    v = l_rows[a, q]
+                    z0 += v * l_rows[b, q]
+                    z1 += v * l_rows[b + 1, q]
+                    z2 += v * l_rows[b + 2, q]
+                    z3 += v * l_rows[b + 3, q]
+                s0 += sigma2 * z0
+                s1 += sigma2 * z1
+                s2 += sigma2 * z2
+                s3 += sigma2 * z3
+                block[a, b], block[b, a] = s0, s0
+                block[a, b + 1], block[b + 1, a] = s1, s1
+                block[a, b + 2], block[b + 2, a] = s2, s2
+                block[a, b + 3], block[b + 3, a] = s3, s3
+                b += 4
+            while b < n_c:
                 acc = 0.0
                 for col in range(n_s):
                     q = supp[col]
@@ -789,6 +819,7 @@ def _propagate(
                 acc += sigma2 * nz
                 block[a, b] = acc
                 block[b, a] = acc
+                b += 1
         for a in range(n_c):
             cov[rows[a], :] = mp[a]
             cov[:, rows[a]] = mp[a]
