@@ -1,0 +1,39 @@
+"""The odometry covariance replay gives the numbers of the code before issue 7's speed work,
+bit for bit.
+
+`tests/data/motion_model_odometry_bits.npz` was written by the code of commit 12a25eb (before
+`_propagate`'s block sums ran four entries side by side) from the first 1200 samples of the
+bundled log (`motion_model_golden.npz`'s inputs): odometry with covariance between consecutive
+nodes every 37 samples, for the default config and one with fixed noise, short averaging and
+frequent checkpoints. Only how the same additions are scheduled may change, never their order.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from proprioslam.motion_model import MotionModelConfig, estimate_motion
+from proprioslam.robot import RobotModel
+
+DATA = Path(__file__).parent / "data"
+CONFIGS = {
+    "default": MotionModelConfig(),
+    "fixed": MotionModelConfig(joint_noise_rad=0.002, checkpoint_every=64, max_average=8),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_odometry_equals_the_pre_speed_work_numbers_bitwise(name: str) -> None:
+    g = np.load(DATA / "motion_model_golden.npz")
+    ref = np.load(DATA / "motion_model_odometry_bits.npz")
+    run = SimpleNamespace(t=g["t"], measured=g["measured"], mask=g["mask"], robot=RobotModel())
+    m = estimate_motion(run, CONFIGS[name])
+    nodes = ref[f"{name}_nodes"]
+    for k, (a, b) in enumerate(zip(nodes[:-1], nodes[1:], strict=True)):
+        rel, cov = m.odometry(int(a), int(b))
+        assert rel.tobytes() == ref[f"{name}_rel"][k].tobytes(), (a, b)
+        assert cov.tobytes() == ref[f"{name}_cov"][k].tobytes(), (a, b)
