@@ -820,9 +820,12 @@ def _propagate(
                 block[a, b] = acc
                 block[b, a] = acc
                 b += 1
-        for a in range(n_c):
-            cov[rows[a], :] = mp[a]
-            cov[:, rows[a]] = mp[a]
+        for a in range(n_c):  # row and column of each changed state entry
+            r = rows[a]
+            for x in range(dim):
+                v = mp[a, x]
+                cov[r, x] = v
+                cov[x, r] = v
         for a in range(n_c):
             for b in range(n_c):
                 cov[rows[a], rows[b]] = block[a, b]
