@@ -664,16 +664,28 @@ def _front_is_b(a: Contours, b: Contours, guess: np.ndarray) -> bool:
     """Fig. 7's front curve: the one that starts further along the tube (curves run tail to
     head), judged on the centrelines with b placed at the guess. With no overlap at all, the
     pose further along its own heading (+x) is in front."""
-    ca = np.asarray(a.centre, dtype=float)
-    cb = transform_points(guess, np.asarray(b.centre, dtype=float))
-    lines = _Polylines([ca, cb])
-    starts = np.stack([cb[:1], ca[:1]])  # b's start on a, a's start on b
-    _, arc, _ = _closest(
-        starts, lines.pts, lines.u, lines.arc, lines.length, np.zeros(2), lines.total
-    )
-    if arc[0, 0] == arc[1, 0]:
+    ca = np.asarray(a.centre, dtype=float).reshape(-1, 2)
+    cb = transform_points(guess, np.asarray(b.centre, dtype=float)).reshape(-1, 2)
+    if len(ca) < 2 or len(cb) < 2:
+        raise ValueError("a contour needs at least 2 points")
+    # b's start on a, a's start on b: one polyline each (the closest point on one does not
+    # depend on the other, so this is what one padded call of both would give)
+    on_a = _closest_kernel(cb[None, :1], *_one_line(ca))[1][0, 0]
+    on_b = _closest_kernel(ca[None, :1], *_one_line(cb))[1][0, 0]
+    if on_a == on_b:
         return bool(guess[0] >= 0.0)
-    return bool(arc[0, 0] > arc[1, 0])
+    return bool(on_a > on_b)
+
+
+def _one_line(c: np.ndarray) -> tuple[np.ndarray, ...]:
+    """A polyline's arrays for `_closest_kernel` (vertices, unit tangents, arc lengths,
+    segment lengths, the piece 0..total), as `_Polylines` computes them."""
+    c = np.ascontiguousarray(c)
+    seg = np.diff(c, axis=0)
+    length = np.hypot(seg[:, 0], seg[:, 1])
+    u = seg / np.where(length > 0.0, length, np.inf)[:, None]
+    arc = np.concatenate(([0.0], np.cumsum(length)))
+    return c[None], u[None], arc[None], length[None], np.zeros(1), arc[-1:]
 
 
 def f_cost(a: Contours, b: Contours, rel: np.ndarray, k: int = 10, b_front: bool = True) -> float:
@@ -716,8 +728,8 @@ def levenberg_marquardt(
     while nfev < max_nfev and cost > 0.0:
         jtj = jac.T @ jac
         g = jac.T @ r
-        diag = np.maximum(np.diag(jtj), 1e-12)
-        if np.max(np.abs(g) / np.sqrt(diag)) <= gtol * math.sqrt(cost):
+        diag = np.maximum(jtj.diagonal(), 1e-12)
+        if (np.abs(g) / np.sqrt(diag)).max() <= gtol * math.sqrt(cost):
             return x  # the residuals are orthogonal to every column of J: a minimum
         if lam is None:
             lam = 1e-6 * float(diag.max())  # start close to Gauss-Newton
@@ -734,7 +746,7 @@ def levenberg_marquardt(
         nfev += 1
         cost_new = float(r_new @ r_new)
         rho = (cost - cost_new) / predicted if predicted > 0.0 else -1.0
-        if np.isfinite(cost_new) and rho > 0.0:  # Nielsen's damping update
+        if math.isfinite(cost_new) and rho > 0.0:  # Nielsen's damping update
             rel_drop, rel_predicted = (cost - cost_new) / cost, predicted / cost
             small_step = math.sqrt(float(step @ (diag * step))) <= xtol * (
                 math.sqrt(float(x @ (diag * x))) + xtol
