@@ -524,9 +524,10 @@ class _Problem:
         front, back = (curves_b, curves_a) if b_front else (curves_a, curves_b)
         self.stack = _Polylines(list(front) + list(back))
         st = self.stack
-        self.on_b = np.r_[np.full(self.n, b_front), np.full(self.n, not b_front)]  # rows of b
-        self.swap = np.r_[np.arange(self.n, 2 * self.n), np.arange(self.n)]  # [back; front]
-        self.end_idx = np.r_[st.last[self.n :], np.zeros(self.n, dtype=int)]  # t2 of back, o1
+        n = self.n
+        self.on_b = np.concatenate((np.full(n, b_front), np.full(n, not b_front)))  # rows of b
+        self.swap = np.concatenate((np.arange(n, 2 * n), np.arange(n)))  # [back; front]
+        self.end_idx = np.concatenate((st.last[n:], np.zeros(n, dtype=int)))  # t2 of back, o1
         self.full0 = np.zeros(2 * self.n)
         self.frac = np.linspace(0.0, 1.0, k) if k > 1 else np.array([0.5])
         self.n_evals = 0
