@@ -27,13 +27,14 @@ from proprioslam.contact import Contacts, detect_contacts, place_contacts
 from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
 from proprioslam.motion_model import MotionEstimate, estimate_motion
 from proprioslam.occupancy_grid import OccupancyGrid, build_grid
+from proprioslam.parallel import Background
 from proprioslam.pose_graph import PoseGraph
 from proprioslam.robot import compose, invert, relative, wrap_angle
 from proprioslam.runlog import Run, read_run
 from proprioslam.self_occupancy import (
     SelfOccupancy,
     collect_self_occupancy,
-    free_spaces,
+    free_space,
     place_self_occupancy,
 )
 from proprioslam.stable_pose import StablePose, detect_stable_poses
@@ -287,6 +288,15 @@ def replace_trajectory(
     return out
 
 
+def raw_self_occupancy(
+    run_: Run, raw_poses: np.ndarray, node_samples: np.ndarray, cfg: Any
+) -> tuple[SelfOccupancy, Any]:
+    """The self-occupancy, stored per node, and the raw map's free space (its union placed
+    with the raw node poses): everything of section VI that needs no optimised pose."""
+    occ = collect_self_occupancy(run_.t, run_.measured, raw_poses, node_samples, run_.robot, cfg)
+    return occ, free_space(place_self_occupancy(occ, raw_poses[node_samples]), cfg)
+
+
 def run(
     log: str | Path | Run,
     config: MapConfig | None = None,
@@ -310,24 +320,29 @@ def run(
     with _stage(timing, "odometry", progress):
         node_samples = choose_nodes(run_.t.size, stable_poses)
         odometry = NodeOdometry(motion, node_samples)
-    with _stage(timing, "contour_matching", progress):
-        matches = match_candidates(stable_poses, motion, odometry, cfg)
-    with _stage(timing, "pose_graph", progress):
-        graph = build_graph(motion, odometry, stable_poses, matches, cfg)
-        optimised = graph.optimise(method=cfg.graph.method)
-        node_opt = np.array([optimised[k] for k in range(node_samples.size)])
-        marg = graph.marginals()
-        node_cov = np.array([marg[k] for k in range(node_samples.size)])
-        traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
     node_raw = motion.poses[node_samples]
+    # The raw map's self-occupancy needs only the raw poses: it is merged on a second core
+    # (a forked worker, `proprioslam.parallel`) while the contours are matched and the graph
+    # is optimised here.
+    raw_map = Background(raw_self_occupancy, run_, motion.poses, node_samples, cfg.self_occupancy)
+    try:
+        with _stage(timing, "contour_matching", progress):
+            matches = match_candidates(stable_poses, motion, odometry, cfg)
+        with _stage(timing, "pose_graph", progress):
+            graph = build_graph(motion, odometry, stable_poses, matches, cfg)
+            optimised = graph.optimise(method=cfg.graph.method)
+            node_opt = np.array([optimised[k] for k in range(node_samples.size)])
+            marg = graph.marginals()
+            node_cov = np.array([marg[k] for k in range(node_samples.size)])
+            traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
+    except BaseException:
+        raw_map.cancel()
+        raise
     with _stage(timing, "self_occupancy", progress):
-        occ = collect_self_occupancy(
-            run_.t, run_.measured, motion.poses, node_samples, run_.robot, cfg.self_occupancy
-        )
-        free_raw, free_opt = free_spaces(  # the two unions overlap on two cores
-            [place_self_occupancy(occ, node_raw), place_self_occupancy(occ, node_opt)],
-            cfg.self_occupancy,
-        )
+        occ, free_raw = raw_map.result()
+        free_opt = free_space(place_self_occupancy(occ, node_opt), cfg.self_occupancy)
+    # the stage's work: the worker's part plus what was left to do here
+    timing["self_occupancy"] += raw_map.elapsed_s
     with _stage(timing, "contacts", progress):
         contacts = detect_contacts(
             run_.t,
