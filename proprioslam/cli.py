@@ -87,25 +87,38 @@ def map_command(
     ),
 ) -> None:
     """Reconstruct the map of one run: motion model, contour matches, pose graph, map."""
+    if out.exists() and not force:
+        fail(f"output folder exists: {out} (use --force to replace it)")
+    from proprioslam.parallel import Background
+
+    # The log (and its ground truth) is read by a worker process while this one imports the
+    # estimator (numba, GTSAM, shapely: most of a second); the reading needs none of it.
+    reader = Background(read_inputs, log, allow_truncated, evaluate)
     from rich.console import Console
 
     from proprioslam.config import ConfigError, load_config
     from proprioslam.pipeline import run, write_outputs
     from proprioslam.runlog import LogError
 
-    if out.exists() and not force:
-        fail(f"output folder exists: {out} (use --force to replace it)")
     console = Console(stderr=True)
     try:
-        cfg = load_config(config)
+        try:
+            cfg = load_config(config)
+        except BaseException:
+            reader.cancel()
+            raise
         with console.status("reading log") as status:
+            run_, ground_truth, read_s = reader.result()
             result = run(
-                log,
+                run_,
                 cfg,
                 allow_truncated=allow_truncated,
                 evaluate=evaluate,
                 progress=lambda stage: status.update(stage.replace("_", " ")),
+                ground_truth=ground_truth,
+                background_evaluation=True,
             )
+            result.timing_s["read_log"] = read_s
             status.update("writing outputs")
             write_outputs(result, out, force=force)
     except (LogError, ConfigError, FileExistsError) as exc:
@@ -113,6 +126,25 @@ def map_command(
     report = json.loads((out / "report.json").read_text())
     typer.echo(summary_line(report))
     typer.echo(f"wrote {out}/")
+
+
+def read_inputs(log: Path, allow_truncated: bool, evaluate: bool) -> tuple:
+    """The run log as the estimator sees it, its ground truth (None when it has none or the
+    map is not evaluated) and the seconds the run's part took: `map`'s reading, done in a
+    worker process."""
+    import time
+
+    from proprioslam.runlog import read_run
+
+    start = time.perf_counter()
+    run_ = read_run(log, allow_truncated=allow_truncated)
+    read_s = time.perf_counter() - start
+    ground_truth = None
+    if evaluate:
+        from proprioslam.evaluation.ground_truth import read_ground_truth
+
+        ground_truth = read_ground_truth(log)
+    return run_, ground_truth, read_s
 
 
 def summary_line(report: dict) -> str:

@@ -25,6 +25,7 @@ from shapely.geometry.base import BaseGeometry
 
 from proprioslam.atomic import atomic_write
 from proprioslam.occupancy_grid import FREE, OCCUPIED, OccupancyGrid
+from proprioslam.parallel import Background
 from proprioslam.robot import transform_points
 
 __all__ = [
@@ -801,16 +802,28 @@ def write_result_layers(out_dir: str | Path, result: Any) -> list[Path]:
     out_dir = Path(out_dir)
     raw, opt = layers_from_result(result)
     trajs = {"optimised": opt.trajectory, "raw": raw.trajectory}
-    # The picture is drawn on a second thread while the other files are written here: Pillow
-    # releases the GIL while it compresses (~0.07 s of a 20 m map's PNG), so that part
-    # overlaps; the files do not depend on each other (20 m: 0.39 -> 0.33 s wall at load 0.7).
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        png = pool.submit(
-            write_occupancy_png, out_dir / "occupancy.png", result.grid, trajs, opt.contacts
-        )
-        geojson = write_geojson(out_dir / "map.geojson", [raw, opt])
-        npz = write_occupancy_npz(out_dir / "occupancy.npz", result.grid)
-        mcap = write_map_mcap(
-            out_dir / "map.mcap", trajs, result.run.t, result.grid, opt.contacts, opt.contours
-        )
-        return [geojson, png.result(), npz, mcap]
+    # The files do not depend on each other. map.mcap (pure Python, the slowest) is written by
+    # a forked worker process (`proprioslam.parallel`; started before any thread exists here),
+    # the picture on a second thread (Pillow releases the GIL while it compresses, ~0.07 s of
+    # a 20 m map's PNG), and GeoJSON and the array here.
+    mcap = Background(
+        write_map_mcap,
+        out_dir / "map.mcap",
+        trajs,
+        result.run.t,
+        result.grid,
+        opt.contacts,
+        opt.contours,
+    )
+    try:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            png = pool.submit(
+                write_occupancy_png, out_dir / "occupancy.png", result.grid, trajs, opt.contacts
+            )
+            geojson = write_geojson(out_dir / "map.geojson", [raw, opt])
+            npz = write_occupancy_npz(out_dir / "occupancy.npz", result.grid)
+            png_path = png.result()
+    except BaseException:
+        mcap.cancel()
+        raise
+    return [geojson, png_path, npz, mcap.result()]

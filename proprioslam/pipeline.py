@@ -68,6 +68,8 @@ class Result:
     # (t, poses) true robot poses in this frame, set by evaluation code when the log has ground
     # truth (for trajectory_ground_truth.tum); no estimator stage reads it
     trajectory_ground_truth: tuple[np.ndarray, np.ndarray] | None = None
+    # an evaluation still running in a worker process (`run(..., background_evaluation=True)`)
+    pending_evaluation: Background | None = field(default=None, repr=False)
 
     @property
     def contacts_raw(self) -> np.ndarray:
@@ -77,8 +79,17 @@ class Result:
     def contacts_optimised(self) -> np.ndarray:
         return place_contacts(self.contacts, self.node_poses_optimised)
 
+    def wait_evaluation(self) -> None:
+        """Collect an evaluation that runs in a worker: `evaluation`, `trajectory_ground_truth`
+        and its time. Does nothing when none is pending; raises what the evaluation raised."""
+        job, self.pending_evaluation = self.pending_evaluation, None
+        if job is not None:
+            self.evaluation, self.trajectory_ground_truth = job.result()
+            self.timing_s["evaluation"] = job.elapsed_s
+
     def report(self) -> dict[str, Any]:
         """The figures of report.json (DESIGN.md fixed keys, plus a few more)."""
+        self.wait_evaluation()
         t = self.run.t
         steps = np.diff(self.trajectory_raw[:, :2], axis=0)
         accepted = [m for m in self.matches if m.accepted]
@@ -304,8 +315,17 @@ def run(
     allow_truncated: bool = False,
     evaluate: bool = True,
     progress: Progress | None = None,
+    ground_truth: Any = None,
+    background_evaluation: bool = False,
 ) -> Result:
-    """Reconstruct the map of one run: the paper's steps, in order."""
+    """Reconstruct the map of one run: the paper's steps, in order.
+
+    ``ground_truth``: the log's ground truth (`proprioslam.evaluation.ground_truth`) when the
+    caller has read it already; None reads it from the log if the map is evaluated.
+    ``background_evaluation``: score the map in a worker process while the caller goes on
+    (writing the outputs); `Result.wait_evaluation` (called by `report` and `write_outputs`)
+    collects it.
+    """
     cfg = config or MapConfig()
     timing: dict[str, float] = {}
     with _stage(timing, "read_log", progress):
@@ -377,10 +397,15 @@ def run(
         timing_s=timing,
     )
     if evaluate:
-        with _stage(timing, "evaluation", progress):
-            from proprioslam.evaluation.report import evaluate_into
+        from proprioslam.evaluation.report import evaluation_of
 
-            evaluate_into(result)
+        if background_evaluation:
+            result.pending_evaluation = Background(evaluation_of, result, ground_truth)
+        else:
+            with _stage(timing, "evaluation", progress):
+                result.evaluation, result.trajectory_ground_truth = evaluation_of(
+                    result, ground_truth
+                )
     return result
 
 
@@ -399,12 +424,15 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
         t = result.run.t
         export.write_tum(tmp / "trajectory_raw.tum", t, result.trajectory_raw)
         export.write_tum(tmp / "trajectory_optimised.tum", t, result.trajectory_optimised)
-        if result.trajectory_ground_truth is not None:
-            export.write_tum(tmp / "trajectory_ground_truth.tum", *result.trajectory_ground_truth)
         result.graph.write_g2o(tmp / "pose_graph.g2o")
         export.write_result_layers(tmp, result)
         (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
-        result.timing_s["write_outputs"] = time.perf_counter() - start
+        written = time.perf_counter() - start
+        result.wait_evaluation()  # the ground truth's files need the evaluation's result
+        start = time.perf_counter()
+        if result.trajectory_ground_truth is not None:
+            export.write_tum(tmp / "trajectory_ground_truth.tum", *result.trajectory_ground_truth)
+        result.timing_s["write_outputs"] = written + time.perf_counter() - start
         report = result.report()
         (tmp / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
         if out_dir.exists():
@@ -415,6 +443,8 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
         else:
             os.replace(tmp, out_dir)
     except BaseException:
+        if result.pending_evaluation is not None:
+            result.pending_evaluation.cancel()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir

@@ -41,12 +41,24 @@ def ground_truth_trajectory(result: Result, gt: GroundTruth | None) -> tuple | N
     return gt.t.copy(), relative(origin, gt_robot)
 
 
-def evaluate_into(result: Result) -> None:
-    """Read the log's ground truth once and attach what it gives to ``result``: the report
-    figures (`result.evaluation`) and the true trajectory (`result.trajectory_ground_truth`)."""
-    gt = read_ground_truth(result.run.path)
-    result.evaluation = evaluate_result(result, gt) if gt is not None else {}
-    result.trajectory_ground_truth = ground_truth_trajectory(result, gt)
+def evaluate_into(result: Result, gt: GroundTruth | None = None) -> None:
+    """Attach what the log's ground truth gives to ``result``: the report figures
+    (`result.evaluation`) and the true trajectory (`result.trajectory_ground_truth`).
+
+    ``gt``: the log's ground truth when the caller has read it already (it is read otherwise).
+    """
+    result.evaluation, result.trajectory_ground_truth = evaluation_of(result, gt)
+
+
+def evaluation_of(
+    result: Result, gt: GroundTruth | None = None
+) -> tuple[dict[str, Any], tuple | None]:
+    """The report figures and the true trajectory of ``result``, without changing it (what
+    a worker process computes and sends back)."""
+    if gt is None:
+        gt = read_ground_truth(result.run.path)
+    figures = evaluate_result(result, gt) if gt is not None else {}
+    return figures, ground_truth_trajectory(result, gt)
 
 
 def evaluate_result(
