@@ -1,0 +1,134 @@
+"""Forked workers (`proprioslam.parallel`): values, errors, dead workers, the serial fallback,
+and a map that is the same with one process or two."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import shapely
+
+from proprioslam import parallel
+from proprioslam.parallel import Background, WorkerError
+from proprioslam.runlog import LogError
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+
+
+@pytest.fixture(params=["1", "2"], ids=["in-process", "worker"])
+def workers(request, monkeypatch):
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", request.param)
+    return int(request.param)
+
+
+def _pid_and(value):
+    return os.getpid(), value
+
+
+def test_value_comes_back_from_a_worker_process(workers):
+    job = Background(_pid_and, {"a": [1, 2, 3]})
+    pid, value = job.result()
+    assert value == {"a": [1, 2, 3]}
+    assert (pid != os.getpid()) == (workers == 2)
+    assert job.result() == (pid, value)  # a second call returns the same, without a worker
+
+
+def test_big_arrays_and_geometries_round_trip_bit_for_bit(workers):
+    rng = np.random.default_rng(3)
+    arr = rng.normal(size=(2_000_000, 3))  # 48 MB: many times a pipe's buffer
+    poly = shapely.Polygon(rng.normal(size=(50, 2))).buffer(0.1)
+
+    def make():
+        return arr * 1.0, poly
+
+    got, got_poly = Background(make).result()
+    assert got.tobytes() == arr.tobytes()
+    assert shapely.to_wkb(got_poly) == shapely.to_wkb(poly)
+
+
+def _fail(message):
+    raise LogError(message)
+
+
+def test_the_functions_exception_is_raised_by_result(workers):
+    job = Background(_fail, "run.mcap: truncated file")
+    with pytest.raises(LogError, match="truncated file"):
+        job.result()
+
+
+def _die(how):
+    if how == "exit":
+        os._exit(3)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+@pytest.mark.parametrize("how, words", [("exit", "exit code 3"), ("kill", "signal 9")])
+def test_a_worker_that_dies_gives_a_worker_error(monkeypatch, how, words):
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", "2")
+    job = Background(_die, how)
+    with pytest.raises(WorkerError, match=words):
+        job.result()
+
+
+def test_cancel_stops_a_long_job_at_once(monkeypatch):
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", "2")
+    job = Background(time.sleep, 30)
+    start = time.perf_counter()
+    job.cancel()
+    assert time.perf_counter() - start < 5
+    with pytest.raises(WorkerError, match="cancelled"):
+        job.result()
+
+
+def test_elapsed_is_the_work_time(workers):
+    job = Background(time.sleep, 0.2)
+    job.result()
+    assert 0.19 <= job.elapsed_s < 2.0
+
+
+@pytest.mark.parametrize("value, expected", [("1", 1), ("4", 4), ("0", 1), (" 2 ", 2)])
+def test_workers_reads_the_environment(monkeypatch, value, expected):
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", value)
+    assert parallel.workers() == expected
+
+
+def test_workers_refuses_a_word(monkeypatch):
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", "two")
+    with pytest.raises(ValueError, match="PROPRIOSLAM_WORKERS"):
+        parallel.workers()
+
+
+DEMO = os.path.join(os.path.dirname(__file__), "..", "logs", "demo.mcap")
+
+
+@pytest.mark.skipif(not os.path.isfile(DEMO), reason="logs/demo.mcap not bundled")
+def test_a_map_is_the_same_with_one_process_or_two(tmp_path, monkeypatch):
+    """Every output file byte for byte, and every report figure but the timings."""
+    import json
+
+    from proprioslam.pipeline import run, write_outputs
+
+    outs = {}
+    for n in ("1", "2"):
+        monkeypatch.setenv("PROPRIOSLAM_WORKERS", n)
+        result = run(DEMO, background_evaluation=True)
+        if n == "2":
+            assert result.pending_evaluation is not None  # still running in a worker
+        outs[n] = write_outputs(result, tmp_path / f"w{n}")
+    files = sorted(p.name for p in outs["1"].iterdir())
+    assert files == sorted(p.name for p in outs["2"].iterdir())
+    assert "trajectory_ground_truth.tum" in files
+    for name in files:
+        b = (outs["2"] / name).read_bytes()
+        if name == "report.json":
+            ra, rb = json.loads(outs["1"].joinpath(name).read_text()), json.loads(b)
+            assert set(ra) == set(rb)
+            assert ra["timing_s"].keys() == rb["timing_s"].keys()
+            for key in set(ra) - {"timing_s"}:
+                assert ra[key] == rb[key], key
+            assert "free_space_iou_optimised" in ra
+        else:
+            assert (outs["1"] / name).read_bytes() == b, name
