@@ -797,24 +797,20 @@ def layers_from_result(result: Any) -> list[MapLayers]:
     ]
 
 
-def write_result_layers(out_dir: str | Path, result: Any) -> list[Path]:
-    """map.geojson, occupancy.png, occupancy.npz and map.mcap of a pipeline `Result`."""
+def write_result_layers(
+    out_dir: str | Path, result: Any, *, trajectories: bool = False
+) -> list[Path]:
+    """map.geojson, occupancy.png, occupancy.npz and map.mcap of a pipeline `Result`, and with
+    ``trajectories`` also trajectory_raw.tum and trajectory_optimised.tum."""
     out_dir = Path(out_dir)
     raw, opt = layers_from_result(result)
     trajs = {"optimised": opt.trajectory, "raw": raw.trajectory}
-    # The files do not depend on each other. map.mcap (pure Python, the slowest) is written by
-    # a forked worker process (`proprioslam.parallel`; started before any thread exists here),
-    # the picture on a second thread (Pillow releases the GIL while it compresses, ~0.07 s of
-    # a 20 m map's PNG), and GeoJSON and the array here.
-    mcap = Background(
-        write_map_mcap,
-        out_dir / "map.mcap",
-        trajs,
-        result.run.t,
-        result.grid,
-        opt.contacts,
-        opt.contours,
-    )
+    # The files do not depend on each other. map.mcap and the trajectories (pure Python
+    # formatting, about half the time) are written by a forked worker process
+    # (`proprioslam.parallel`; started before any thread exists here), the picture on a second
+    # thread (Pillow releases the GIL while it compresses, ~0.07 s of a 20 m map's PNG), and
+    # GeoJSON and the array here.
+    side = Background(_side_files, out_dir, result, trajs, opt, trajectories)
     try:
         with ThreadPoolExecutor(max_workers=1) as pool:
             png = pool.submit(
@@ -824,6 +820,22 @@ def write_result_layers(out_dir: str | Path, result: Any) -> list[Path]:
             npz = write_occupancy_npz(out_dir / "occupancy.npz", result.grid)
             png_path = png.result()
     except BaseException:
-        mcap.cancel()
+        side.cancel()
         raise
-    return [geojson, png_path, npz, mcap.result()]
+    return [geojson, png_path, npz, *side.result()]
+
+
+def _side_files(
+    out_dir: Path, result: Any, trajs: dict, opt: MapLayers, trajectories: bool
+) -> list[Path]:
+    """`write_result_layers`' worker: map.mcap, then the TUM trajectories if asked for."""
+    t = result.run.t
+    paths = [
+        write_map_mcap(out_dir / "map.mcap", trajs, t, result.grid, opt.contacts, opt.contours)
+    ]
+    if trajectories:
+        paths.append(write_tum(out_dir / "trajectory_raw.tum", t, result.trajectory_raw))
+        paths.append(
+            write_tum(out_dir / "trajectory_optimised.tum", t, result.trajectory_optimised)
+        )
+    return paths

@@ -421,11 +421,8 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
     os.chmod(tmp, public_mode(directory=True))  # mkdtemp makes 0700; outputs are to be shared
     try:
         start = time.perf_counter()
-        t = result.run.t
-        export.write_tum(tmp / "trajectory_raw.tum", t, result.trajectory_raw)
-        export.write_tum(tmp / "trajectory_optimised.tum", t, result.trajectory_optimised)
+        export.write_result_layers(tmp, result, trajectories=True)
         result.graph.write_g2o(tmp / "pose_graph.g2o")
-        export.write_result_layers(tmp, result)
         (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
         written = time.perf_counter() - start
         result.wait_evaluation()  # the ground truth's files need the evaluation's result
