@@ -9,8 +9,10 @@ process costs a user pays (imports, numba's first kernel load, first use of each
 
     .venv/bin/python bench/map_cpu.py LOG [--repeats 3] [--json OUT]
 
-Prints the medians: start-up (interpreter + imports), typer's parsing until the command body
-runs, each pipeline stage, the output writers, the whole child (user + sys) and its wall time.
+Prints the medians: start-up (interpreter + imports), "parsing" (from `cli.main()` to the first
+pipeline stage: the argument parsing and the command's set-up, the wait for the log reader
+included), each pipeline stage, the output writers, the whole child (user + sys) and its wall
+time.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ mark = {}
 orig_map = cli.map_command
 @contextmanager
 def stage(timing, name, progress):
-    if "typer" not in cpu:
-        cpu["typer"] = time.process_time() - mark["app"]
+    if "parsing" not in cpu:
+        cpu["parsing"] = time.process_time() - mark["main"]
     if progress is not None:
         progress(name)
     c0, w0 = time.process_time(), time.perf_counter()
@@ -54,12 +56,10 @@ def write_outputs(*a, **k):
 pl.write_outputs = write_outputs
 log, out = sys.argv[1], sys.argv[2]
 sys.argv = ["proprioslam", "map", log, "--out", out, "--force"]
-mark["app"] = time.process_time()
-try:
-    cli.app()
-except SystemExit as exc:
-    if exc.code not in (0, None):
-        raise
+mark["main"] = time.process_time()
+code = cli.main()
+if code != 0:
+    raise SystemExit(code)
 cpu["total"] = time.process_time()
 sys.stderr.write("CPU-JSON " + json.dumps(cpu) + "\n")
 """
@@ -110,12 +110,12 @@ def main() -> None:
         "wall_s_median": round(statistics.median(w for _, _, w in runs), 3),
         "wall_s_all": [round(w, 3) for _, _, w in runs],
     }
-    stages = {k: v for k, v in med.items() if k not in ("imports", "typer", "total")}
+    stages = {k: v for k, v in med.items() if k not in ("imports", "parsing", "total")}
     print(
         f"{args.log.name}: child CPU {result['child_cpu_s_median']:.2f} s, wall "
         f"{result['wall_s_median']:.2f} s (medians of {args.repeats}, load "
-        f"{result['load_average_1min']}); imports {med.get('imports', 0):.2f}, typer "
-        f"{med.get('typer', 0):.2f}"
+        f"{result['load_average_1min']}); imports {med.get('imports', 0):.2f}, parsing "
+        f"{med.get('parsing', 0):.2f}"
     )
     print(
         "  " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-NORMAL = "from proprioslam.cli import app; app()"
+NORMAL = "import sys; from proprioslam.cli import main; sys.exit(main())"
 FAST_EXIT = "from proprioslam.cli import console_main; console_main()"  # the installed command
 
 

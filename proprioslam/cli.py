@@ -1,90 +1,317 @@
 """The `proprioslam` command: a thin layer over library functions (the composition root).
 
 Only this module may import `sim`, and only lazily inside `record` and `sweep`, so that
-`proprioslam map` runs where pybullet is absent.
+`proprioslam map` runs where pybullet is absent. The arguments are parsed by argparse (the
+standard library): typer built a pydantic adapter for every parameter of every command on each
+call, ~0.15 s before a command body ran (issue 7). The module top imports only the standard
+library and the version; each command imports what it needs inside its body.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
-import typer
-
 from proprioslam import __version__
 
-app = typer.Typer(
-    name="proprioslam",
-    help="Proprioceptive mapping of confined tubes from a snake robot's joint angles.",
-    no_args_is_help=True,
-    rich_markup_mode="rich",
-    pretty_exceptions_enable=False,
+DESCRIPTION = "Proprioceptive mapping of confined tubes from a snake robot's joint angles."
+_METAVAR = {Path: "PATH", int: "INTEGER", float: "FLOAT", str: "TEXT"}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr and exit 2: a command's full usage
+    (`record` has 34 options) would bury the message."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see '{self.prog} --help')", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.HelpFormatter(prog, max_help_position=34)
+
+
+def _option(parser: argparse.ArgumentParser, *flags: str, kind: type, **kw: object) -> None:
+    """An option taking one value of `kind` (Path, int, float, str), named as click named it."""
+    parser.add_argument(*flags, type=kind, metavar=_METAVAR[kind], **kw)
+
+
+def _command(
+    commands: argparse._SubParsersAction, name: str, function: Callable[..., None], **kw: object
+) -> argparse.ArgumentParser:
+    """A sub-command whose help is the first line of `function`'s docstring."""
+    summary = (function.__doc__ or "").strip().splitlines()[0]
+    parser = commands.add_parser(
+        name, help=summary, description=summary, formatter_class=_formatter, **kw
+    )
+    parser.set_defaults(_function=function, _parser=parser)
+    return parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line: one parser, a sub-parser per command (map, compare, sweep,
+    record, info); each sub-parser's `_function` default is the command to call with the
+    parsed options as keyword arguments."""
+    parser = _Parser(
+        prog="proprioslam", description=DESCRIPTION, formatter_class=_formatter, allow_abbrev=False
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"proprioslam {__version__}",
+        help="Show the version and exit.",
+    )
+    commands = parser.add_subparsers(title="commands", metavar="COMMAND", required=True)
+
+    p = _command(commands, "map", map_command, allow_abbrev=False)
+    p.add_argument("log", type=Path, metavar="LOG", help="Run log (.mcap) to reconstruct.")
+    _option(p, "--out", "-o", kind=Path, required=True, help="Output folder (must not exist).")
+    _option(p, "--config", "-c", kind=Path, default=None, help="JSON or TOML config.")
+    p.add_argument("--force", action="store_true", help="Replace an existing output folder.")
+    p.add_argument(
+        "--allow-truncated",
+        action="store_true",
+        help="Map what a truncated log holds instead of refusing.",
+    )
+    p.add_argument(
+        "--evaluate",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Score against ground truth when the log has it.",
+    )
+
+    p = _command(commands, "compare", compare_command, allow_abbrev=False)
+    p.add_argument(
+        "dirs",
+        type=Path,
+        nargs="+",
+        metavar="DIR",
+        help="Map output folders (from `proprioslam map`).",
+    )
+    _option(
+        p,
+        "--out",
+        "-o",
+        kind=Path,
+        default=Path("compare.png"),
+        help="PNG of trajectories and maps, one column a run. (default: %(default)s)",
+    )
+    p.add_argument(
+        "--ground-truth",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="Draw ground truth when the log has it.",
+    )
+
+    p = _command(commands, "sweep", sweep_command, allow_abbrev=False)
+    _option(
+        p,
+        "--param",
+        kind=str,
+        required=True,
+        help="Swept parameter: wall-friction, segment-length or segment-width.",
+    )
+    _option(
+        p, "--values", kind=str, required=True, help="Comma-separated values, e.g. 0.1,0.3,0.6."
+    )
+    _option(
+        p,
+        "--tubes",
+        kind=int,
+        default=10,
+        help="Random tubes (seeds first-seed, +1, ...). (default: %(default)s)",
+    )
+    _option(
+        p,
+        "--first-seed",
+        kind=int,
+        default=0,
+        help="Seed of the first tube. (default: %(default)s)",
+    )
+    _option(
+        p,
+        "--length",
+        kind=float,
+        default=20.0,
+        help="Tube length after the canal (m). (default: %(default)s)",
+    )
+    _option(
+        p,
+        "--jobs",
+        "-j",
+        kind=int,
+        default=1,
+        help="Worker processes (one run each). (default: %(default)s)",
+    )
+    _option(
+        p, "--out", "-o", kind=Path, required=True, help="Sweep folder; an existing one resumes."
+    )
+    _option(
+        p,
+        "--config",
+        "-c",
+        kind=Path,
+        default=None,
+        help="JSON or TOML estimator config for the mapping.",
+    )
+    p.add_argument(
+        "--remap",
+        action="store_true",
+        help="Map finished runs again from their logs (no new simulation).",
+    )
+
+    p = _command(
+        commands,
+        "record",
+        record_command,
+        allow_abbrev=False,
+        usage="%(prog)s --out PATH [options]",
+    )
+    _option(p, "--out", "-o", kind=Path, required=True, help="Run log to write (.mcap).")
+    _option(p, "--seed", kind=int, help="Tube seed (the random tube generator).")
+    _option(p, "--length", kind=float, help="Random tube length after the canal (m).")
+    p.add_argument("--force", action="store_true", help="Overwrite an existing log.")
+    for flag, kind, text in _RECORD_OPTIONS:
+        _option(p, flag, kind=kind, help=text)
+
+    p = _command(commands, "info", info_command, allow_abbrev=False)
+    p.add_argument("log", type=Path, metavar="LOG", help="Run log (.mcap) to describe.")
+    p.add_argument(
+        "--allow-truncated",
+        action="store_true",
+        help="Describe what a truncated log holds instead of failing.",
+    )
+    return parser
+
+
+# `record`'s options after --force, in the order of its help; each is None unless given, so
+# every default lives in its config dataclass (TubeConfig, RobotModel, GaitConfig, SimConfig).
+_RECORD_OPTIONS: tuple[tuple[str, type, str], ...] = (
+    ("--canal-length", float, "Entrance canal (m)."),
+    ("--turn-max-deg", float, "Largest turn of one bend."),
+    ("--bend-length", float, "Length of a bend (m)."),
+    ("--min-radius", float, "Smallest centreline radius (m)."),
+    ("--straight-max", float, "Longest straight (m)."),
+    ("--width-min", float, "Tube width lower bound (m)."),
+    ("--width-max", float, "Tube width upper bound (m)."),
+    ("--roughness", float, "Wall bump amplitude (m)."),
+    ("--roughness-wavelength", float, "Wall bump wavelength (m)."),
+    ("--wall-style", str, "Walls: smooth (bumps) or blocky (straight pieces, corners)."),
+    ("--block-length", float, "Blocky walls: length of a straight piece (m)."),
+    ("--wall-friction", float, "Wall friction coefficient."),
+    ("--floor-friction", float, "Floor friction."),
+    ("--segments", int, "Number of snake segments n."),
+    ("--segment-length", float, "Segment length L (m)."),
+    ("--segment-width", float, "Segment width W (m)."),
+    ("--segment-height", float, "Segment height H (m)."),
+    ("--max-torque", float, "Servo torque limit (N m)."),
+    ("--joint-amp-deg", float, "Gait jointAmp (deg)."),
+    ("--mask-speed", float, "Mask speed (joints/s)."),
+    ("--dt", float, "Physics time step (s)."),
+    ("--solver-iterations", int, "Bullet solver."),
+    ("--control-rate", float, "Sample rate (Hz)."),
+    ("--max-time", float, "Gait time limit (s)."),
+    ("--joint-noise-deg", float, "Sensor model: Gaussian noise on measured angles (deg)."),
+    ("--joint-bias-deg", float, "Sensor bias (deg)."),
+    ("--joint-bias-std-deg", float, "Sensor: per-joint random bias, std (deg)."),
+    ("--joint-quantisation-deg", float, "Encoder step (deg); 0 = exact."),
+    ("--noise-seed", int, "Seed of the sensor noise."),
+    ("--ground-truth-rate", float, "Ground-truth segment poses per second."),
 )
 
 
-def _version(value: bool) -> None:
-    if value:
-        typer.echo(f"proprioslam {__version__}")
-        raise typer.Exit()
+def main(argv: list[str] | None = None) -> int:
+    """Parse `argv` (default: `sys.argv[1:]`), run the command and return its exit code: 0,
+    1 for a user mistake (`fail`), 2 for a usage error, 130 when interrupted. In-process
+    callers (tests, notebooks) use this; it never exits the interpreter itself."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    if not args:  # as click's no_args_is_help: the help, on stderr, as a usage error
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        options = vars(_parse(parser, args))
+        del options["_parser"]
+        options.pop("_function")(**options)
+    except SystemExit as exc:
+        return _exit_code(exc)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # `proprioslam info LOG | head`: the reader left, nothing to say
+        return 1
+    return 0
 
 
-@app.callback()
-def main(
-    version: bool = typer.Option(
-        False, "--version", callback=_version, is_eager=True, help="Show the version and exit."
-    ),
-) -> None:
-    """Record snake runs in simulation, reconstruct maps offline, compare estimators."""
+def _parse(parser: argparse.ArgumentParser, args: list[str]) -> argparse.Namespace:
+    """`parser.parse_args(args)`, but an unknown option is reported before a missing one (as
+    click did): `map --bogus` says `unrecognized arguments: --bogus`, not that LOG is missing.
+    The first pass, with nothing required, only finds the unknown arguments."""
+    actions = list(parser._actions)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            actions += [a for sub in action.choices.values() for a in sub._actions]
+    required = [a for a in actions if a.required]
+    for action in required:
+        action.required = False
+    try:
+        namespace, extra = parser.parse_known_args(args)
+    finally:
+        for action in required:
+            action.required = True
+    if extra:
+        command_parser = getattr(namespace, "_parser", parser)
+        command_parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return parser.parse_args(args)
+
+
+def _exit_code(exc: SystemExit) -> int:
+    if exc.code is None:
+        return 0
+    if isinstance(exc.code, int):
+        return exc.code
+    print(exc.code, file=sys.stderr)
+    return 1
 
 
 def console_main() -> NoReturn:
-    """The installed `proprioslam` command: the app, then an exit without interpreter teardown.
+    """The installed `proprioslam` command: `main`, then an exit without interpreter teardown.
 
     Every output is complete when a command returns (written to a temporary name, then
     renamed), but a finished `map` still holds numba's and LLVM's state and the run's arrays,
     and freeing them object by object cost 0.27-0.32 s of every map (bench/map_teardown.py,
     outputs identical). So after flushing the streams and logging the process ends at once,
-    with the command's exit code. In-process callers (tests, notebooks) use `app` itself.
+    with the command's exit code. In-process callers (tests, notebooks) use `main` itself.
     """
-    try:
-        app()
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-        if code is None:
-            code = 0
-        elif not isinstance(code, int):
-            print(code, file=sys.stderr)
-            code = 1
+    code = main()
     logging = sys.modules.get("logging")
     if logging is not None:
         logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except OSError:  # a closed pipe: what could be written was
+            pass
     os._exit(code)
 
 
 def fail(message: str, code: int = 1) -> NoReturn:
     """Report a user mistake as one line on stderr and exit non-zero (no traceback)."""
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(code)
 
 
-@app.command("map")
 def map_command(
-    log: Path = typer.Argument(..., help="Run log (.mcap) to reconstruct."),
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder (must not exist)."),
-    config: Path | None = typer.Option(None, "--config", "-c", help="JSON or TOML config."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing output folder."),
-    allow_truncated: bool = typer.Option(
-        False, "--allow-truncated", help="Map what a truncated log holds instead of refusing."
-    ),
-    evaluate: bool = typer.Option(
-        True, "--evaluate/--no-evaluate", help="Score against ground truth when the log has it."
-    ),
+    log: Path,
+    out: Path,
+    config: Path | None,
+    force: bool,
+    allow_truncated: bool,
+    evaluate: bool,
 ) -> None:
     """Reconstruct the map of one run: motion model, contour matches, pose graph, map."""
     if out.exists() and not force:
@@ -124,8 +351,8 @@ def map_command(
     except (LogError, ConfigError, FileExistsError) as exc:
         fail(str(exc))
     report = json.loads((out / "report.json").read_text())
-    typer.echo(summary_line(report))
-    typer.echo(f"wrote {out}/")
+    print(summary_line(report))
+    print(f"wrote {out}/")
 
 
 def read_inputs(log: Path, allow_truncated: bool, evaluate: bool) -> tuple:
@@ -168,16 +395,7 @@ def summary_line(report: dict) -> str:
     return "; ".join(parts)
 
 
-@app.command("compare")
-def compare_command(
-    dirs: list[Path] = typer.Argument(..., help="Map output folders (from `proprioslam map`)."),
-    out: Path = typer.Option(
-        Path("compare.png"), "--out", "-o", help="PNG of trajectories and maps, one column a run."
-    ),
-    ground_truth: bool = typer.Option(
-        True, "--ground-truth/--no-ground-truth", help="Draw ground truth when the log has it."
-    ),
-) -> None:
+def compare_command(dirs: list[Path], out: Path, ground_truth: bool) -> None:
     """Compare runs: report figures side by side, trajectories and free-space maps in a PNG."""
     from rich.console import Console
 
@@ -196,27 +414,20 @@ def compare_command(
         fail(str(exc))
     for run in runs:
         for note in run.notes:
-            typer.echo(f"note: {run.name}: {note}", err=True)
-    typer.echo(f"wrote {out}")
+            print(f"note: {run.name}: {note}", file=sys.stderr)
+    print(f"wrote {out}")
 
 
-@app.command("sweep")
 def sweep_command(
-    param: str = typer.Option(
-        ..., "--param", help="Swept parameter: wall-friction, segment-length or segment-width."
-    ),
-    values: str = typer.Option(..., "--values", help="Comma-separated values, e.g. 0.1,0.3,0.6."),
-    tubes: int = typer.Option(10, "--tubes", help="Random tubes (seeds first-seed, +1, ...)."),
-    first_seed: int = typer.Option(0, "--first-seed", help="Seed of the first tube."),
-    length: float = typer.Option(20.0, "--length", help="Tube length after the canal (m)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes (one run each)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Sweep folder; an existing one resumes."),
-    config: Path | None = typer.Option(
-        None, "--config", "-c", help="JSON or TOML estimator config for the mapping."
-    ),
-    remap: bool = typer.Option(
-        False, "--remap", help="Map finished runs again from their logs (no new simulation)."
-    ),
+    param: str,
+    values: str,
+    tubes: int,
+    first_seed: int,
+    length: float,
+    jobs: int,
+    out: Path,
+    config: Path | None,
+    remap: bool,
 ) -> None:
     """Run the paper's Fig. 10 experiment: record and map every (value, tube), resumably."""
     from functools import partial
@@ -269,79 +480,44 @@ def sweep_command(
                 cells.append("-")
         table.add_row(f"{s['value']:g}", str(s["n_runs"]), str(s["n_failed"]), *cells)
     Console().print(table)
-    typer.echo(f"wrote {out}/results.csv")
+    print(f"wrote {out}/results.csv")
 
 
-@app.command("record")
 def record_command(
-    out: Path = typer.Option(..., "--out", "-o", help="Run log to write (.mcap)."),
-    seed: int | None = typer.Option(None, "--seed", help="Tube seed (the random tube generator)."),
-    length: float | None = typer.Option(
-        None, "--length", help="Random tube length after the canal (m)."
-    ),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing log."),
-    canal_length: float | None = typer.Option(None, "--canal-length", help="Entrance canal (m)."),
-    turn_max_deg: float | None = typer.Option(
-        None, "--turn-max-deg", help="Largest turn of one bend."
-    ),
-    bend_length: float | None = typer.Option(None, "--bend-length", help="Length of a bend (m)."),
-    min_radius: float | None = typer.Option(
-        None, "--min-radius", help="Smallest centreline radius (m)."
-    ),
-    straight_max: float | None = typer.Option(None, "--straight-max", help="Longest straight (m)."),
-    width_min: float | None = typer.Option(None, "--width-min", help="Tube width lower bound (m)."),
-    width_max: float | None = typer.Option(None, "--width-max", help="Tube width upper bound (m)."),
-    roughness: float | None = typer.Option(None, "--roughness", help="Wall bump amplitude (m)."),
-    roughness_wavelength: float | None = typer.Option(
-        None, "--roughness-wavelength", help="Wall bump wavelength (m)."
-    ),
-    wall_style: str | None = typer.Option(
-        None, "--wall-style", help="Walls: smooth (bumps) or blocky (straight pieces, corners)."
-    ),
-    block_length: float | None = typer.Option(
-        None, "--block-length", help="Blocky walls: length of a straight piece (m)."
-    ),
-    wall_friction: float | None = typer.Option(
-        None, "--wall-friction", help="Wall friction coefficient."
-    ),
-    floor_friction: float | None = typer.Option(None, "--floor-friction", help="Floor friction."),
-    segments: int | None = typer.Option(None, "--segments", help="Number of snake segments n."),
-    segment_length: float | None = typer.Option(
-        None, "--segment-length", help="Segment length L (m)."
-    ),
-    segment_width: float | None = typer.Option(
-        None, "--segment-width", help="Segment width W (m)."
-    ),
-    segment_height: float | None = typer.Option(
-        None, "--segment-height", help="Segment height H (m)."
-    ),
-    max_torque: float | None = typer.Option(None, "--max-torque", help="Servo torque limit (N m)."),
-    joint_amp_deg: float | None = typer.Option(
-        None, "--joint-amp-deg", help="Gait jointAmp (deg)."
-    ),
-    mask_speed: float | None = typer.Option(None, "--mask-speed", help="Mask speed (joints/s)."),
-    dt: float | None = typer.Option(None, "--dt", help="Physics time step (s)."),
-    solver_iterations: int | None = typer.Option(
-        None, "--solver-iterations", help="Bullet solver."
-    ),
-    control_rate: float | None = typer.Option(None, "--control-rate", help="Sample rate (Hz)."),
-    max_time: float | None = typer.Option(None, "--max-time", help="Gait time limit (s)."),
-    joint_noise_deg: float | None = typer.Option(
-        None, "--joint-noise-deg", help="Sensor model: Gaussian noise on measured angles (deg)."
-    ),
-    joint_bias_deg: float | None = typer.Option(
-        None, "--joint-bias-deg", help="Sensor bias (deg)."
-    ),
-    joint_bias_std_deg: float | None = typer.Option(
-        None, "--joint-bias-std-deg", help="Sensor: per-joint random bias, std (deg)."
-    ),
-    joint_quantisation_deg: float | None = typer.Option(
-        None, "--joint-quantisation-deg", help="Encoder step (deg); 0 = exact."
-    ),
-    noise_seed: int | None = typer.Option(None, "--noise-seed", help="Seed of the sensor noise."),
-    ground_truth_rate: float | None = typer.Option(
-        None, "--ground-truth-rate", help="Ground-truth segment poses per second."
-    ),
+    out: Path,
+    seed: int | None = None,
+    length: float | None = None,
+    force: bool = False,
+    canal_length: float | None = None,
+    turn_max_deg: float | None = None,
+    bend_length: float | None = None,
+    min_radius: float | None = None,
+    straight_max: float | None = None,
+    width_min: float | None = None,
+    width_max: float | None = None,
+    roughness: float | None = None,
+    roughness_wavelength: float | None = None,
+    wall_style: str | None = None,
+    block_length: float | None = None,
+    wall_friction: float | None = None,
+    floor_friction: float | None = None,
+    segments: int | None = None,
+    segment_length: float | None = None,
+    segment_width: float | None = None,
+    segment_height: float | None = None,
+    max_torque: float | None = None,
+    joint_amp_deg: float | None = None,
+    mask_speed: float | None = None,
+    dt: float | None = None,
+    solver_iterations: int | None = None,
+    control_rate: float | None = None,
+    max_time: float | None = None,
+    joint_noise_deg: float | None = None,
+    joint_bias_deg: float | None = None,
+    joint_bias_std_deg: float | None = None,
+    joint_quantisation_deg: float | None = None,
+    noise_seed: int | None = None,
+    ground_truth_rate: float | None = None,
 ) -> None:
     """Simulate one run in a random tube and write its log (MCAP, opens in Foxglove)."""
     import math
@@ -454,20 +630,14 @@ def record_command(
         except KeyboardInterrupt:
             fail(f"interrupted; the log was closed: {out}", code=130)
     size = path.stat().st_size / 1e6
-    typer.echo(
+    print(
         f"{path}: {result.reason}, {result.progress_m:.2f} m along the tube in "
         f"{result.sim_time_s:.1f} s sim time ({result.n_samples} samples, {result.cycles} cycles), "
         f"{result.wall_time_s:.0f} s wall clock, {size:.1f} MB"
     )
 
 
-@app.command("info")
-def info_command(
-    log: Path = typer.Argument(..., help="Run log (.mcap) to describe."),
-    allow_truncated: bool = typer.Option(
-        False, "--allow-truncated", help="Describe what a truncated log holds instead of failing."
-    ),
-) -> None:
+def info_command(log: Path, allow_truncated: bool) -> None:
     """Describe a run log: duration, samples, rates, robot/gait/prior, ground truth, problems."""
     import math
 
@@ -504,6 +674,6 @@ def info_command(
             f"tube, {o.get('cycles', '?')} cycles"
         )
     lines.append("problems: " + ("; ".join(run.warnings) if run.warnings else "none"))
-    typer.echo("\n".join(lines))
+    print("\n".join(lines))
     for warning in run.warnings:
-        typer.echo(f"warning: {warning}", err=True)
+        print(f"warning: {warning}", file=sys.stderr)

@@ -11,16 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_run import run_cli
 from runlog_synth import ROBOT, bad_inputs, synthetic_samples
-from typer.testing import CliRunner
 
-from proprioslam.cli import app
 from proprioslam.runlog import LogError, RunWriter, read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 EXE = Path(sys.executable).parent / "proprioslam"
 PRIOR = {"width_min": 0.40, "width_max": 0.45}
-runner = CliRunner()
 
 
 def good_log(path: Path, duration: float = 4.0) -> Path:
@@ -30,8 +28,8 @@ def good_log(path: Path, duration: float = 4.0) -> Path:
     return path
 
 
-def test_info_describes_a_good_log(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["info", str(good_log(tmp_path / "run.mcap"))])
+def test_info_describes_a_good_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    result = run_cli(capsys, "info", str(good_log(tmp_path / "run.mcap")))
     assert result.exit_code == 0, result.output
     out = result.stdout
     assert "192 joint-state samples at 48.0 Hz" in out
@@ -39,31 +37,32 @@ def test_info_describes_a_good_log(tmp_path: Path) -> None:
     assert "ground truth: present" in out and "problems: none" in out
 
 
-def test_info_every_bad_input_is_one_line_and_non_zero(tmp_path: Path) -> None:
+def test_info_every_bad_input_is_one_line_and_non_zero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     cases = bad_inputs(tmp_path)
     assert len(cases) >= 15
     for name, (path, fragment) in cases.items():
-        result = runner.invoke(app, ["info", str(path)])
+        result = run_cli(capsys, "info", str(path))
         assert result.exit_code != 0, name
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), (name, result.stderr)
         assert fragment in lines[0], (name, lines[0])
         assert "Traceback" not in result.output
-        assert result.exception is None or isinstance(result.exception, SystemExit)
 
 
-def test_info_missing_file(tmp_path: Path) -> None:
-    result = runner.invoke(app, ["info", str(tmp_path / "nope.mcap")])
+def test_info_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    result = run_cli(capsys, "info", str(tmp_path / "nope.mcap"))
     assert result.exit_code == 1 and "no such file" in result.stderr
 
 
-def test_info_truncated_needs_the_flag(tmp_path: Path) -> None:
+def test_info_truncated_needs_the_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = good_log(tmp_path / "run.mcap").read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])
-    refused = runner.invoke(app, ["info", str(cut)])
+    refused = run_cli(capsys, "info", str(cut))
     assert refused.exit_code == 1 and "--allow-truncated" in refused.stderr
-    allowed = runner.invoke(app, ["info", str(cut), "--allow-truncated"])
+    allowed = run_cli(capsys, "info", str(cut), "--allow-truncated")
     assert allowed.exit_code == 0
     assert "truncated" in allowed.stdout and allowed.stderr.startswith("warning: truncated")
 
@@ -77,19 +76,19 @@ def test_info_in_a_real_subprocess(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
 
 
-def test_record_refuses_to_overwrite(tmp_path: Path) -> None:
+def test_record_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "run.mcap"
     out.write_bytes(b"precious")
-    result = runner.invoke(app, ["record", "--out", str(out), "--length", "2"])
+    result = run_cli(capsys, "record", "--out", str(out), "--length", "2")
     assert result.exit_code == 1 and "exists" in result.stderr and "--force" in result.stderr
     assert out.read_bytes() == b"precious"
 
 
-def test_record_bad_parameter_is_one_line(tmp_path: Path) -> None:
-    result = runner.invoke(
-        app,
-        ["record", "--out", str(tmp_path / "r.mcap"), "--width-min", "0.5", "--width-max", "0.4"],
-    )
+def test_record_bad_parameter_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "r.mcap"
+    result = run_cli(capsys, "record", "--out", out, "--width-min", "0.5", "--width-max", "0.4")
     assert result.exit_code == 1
     assert result.stderr.count("\n") == 1 and "width_min" in result.stderr
     assert not (tmp_path / "r.mcap").exists()
@@ -111,7 +110,9 @@ for s in synthetic_samples(ROBOT, 60.0, 48.0, 0):
 """
 
 
-def test_sigkilled_writer_leaves_a_file_info_reads(tmp_path: Path) -> None:
+def test_sigkilled_writer_leaves_a_file_info_reads(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run.mcap"
     code = WRITER_CHILD.format(tests=str(ROOT / "tests"), out=str(out))
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
@@ -128,7 +129,7 @@ def test_sigkilled_writer_leaves_a_file_info_reads(tmp_path: Path) -> None:
     assert run.truncated and run.n_samples == 3 * 48  # three whole 1 s chunks survive
     expected = np.array([s.measured for s in synthetic_samples(ROBOT, 3.0, 48.0, 0)])
     np.testing.assert_allclose(run.measured, expected, atol=5e-7)
-    result = runner.invoke(app, ["info", str(partial), "--allow-truncated"])
+    result = run_cli(capsys, "info", str(partial), "--allow-truncated")
     assert result.exit_code == 0 and "144 joint-state samples" in result.stdout
 
 

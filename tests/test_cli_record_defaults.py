@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from proprioslam.cli import app
+from cli_run import run_cli
 
 
-def test_record_passes_only_given_options(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_record_passes_only_given_options(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     recorder = pytest.importorskip("sim.recorder")
     from sim.gait import GaitConfig
     from sim.tube import TubeConfig
@@ -24,9 +24,7 @@ def test_record_passes_only_given_options(monkeypatch: pytest.MonkeyPatch, tmp_p
 
     monkeypatch.setattr(recorder, "record", fake_record)
     out = tmp_path / "run.mcap"
-    result = CliRunner().invoke(
-        app, ["record", "--out", str(out), "--seed", "4", "--wall-friction", "0.3"]
-    )
+    result = run_cli(capsys, "record", "--out", out, "--seed", "4", "--wall-friction", "0.3")
     assert result.exit_code != 0 and "stop here" in result.output
     assert seen["tube"] == TubeConfig(seed=4, wall_friction=0.3)
     assert seen["sim"] == SimConfig()

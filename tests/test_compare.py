@@ -11,11 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_run import run_cli
 from shapely.geometry import Polygon
-from typer.testing import CliRunner
 
 from proprioslam import compare
-from proprioslam.cli import app
 from proprioslam.compare import CompareError
 from proprioslam.export import MapLayers, write_geojson, write_tum
 from proprioslam.robot import compose
@@ -189,27 +188,31 @@ def test_missing_log_is_a_note_not_an_error(tmp_path: Path) -> None:
     assert run.notes == ["log not found: /nonexistent/run.mcap"]
 
 
-def test_cli_compare_prints_table_and_writes_png(tmp_path: Path) -> None:
+def test_cli_compare_prints_table_and_writes_png(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     a = make_folder(tmp_path, "run_a", FULL_REPORT)
     b = make_folder(tmp_path, "run_b", {**FULL_REPORT, "termination_error_raw_m": 1.25})
     out = tmp_path / "cmp.png"
-    res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(out)])
+    res = run_cli(capsys, "compare", a, b, "--out", out)
     assert res.exit_code == 0, res.output
     assert "termination_error_raw_m" in res.output
     assert "1.25" in res.output and "0.4567" in res.output
     assert out.is_file()
 
 
-def test_cli_compare_bad_folder_is_one_line(tmp_path: Path) -> None:
+def test_cli_compare_bad_folder_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     a = make_folder(tmp_path, "run_a", FULL_REPORT)
-    res = CliRunner().invoke(app, ["compare", str(a), str(tmp_path / "nope")])
+    res = run_cli(capsys, "compare", a, tmp_path / "nope")
     assert res.exit_code != 0
     assert res.output.strip().splitlines() == [f"error: not a folder: {tmp_path / 'nope'}"]
     assert "Traceback" not in res.output
 
 
 def test_cli_compare_draws_ground_truth_through_the_evaluation_reader(
-    tmp_path: Path, monkeypatch
+    tmp_path: Path, monkeypatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The CLI wires the evaluation package's reader in; here a stand-in module counts calls."""
     log = tmp_path / "run.mcap"
@@ -225,12 +228,10 @@ def test_cli_compare_draws_ground_truth_through_the_evaluation_reader(
     fake = types.ModuleType("proprioslam.evaluation.ground_truth")
     fake.read_ground_truth = reader
     monkeypatch.setitem(sys.modules, "proprioslam.evaluation.ground_truth", fake)
-    res = CliRunner().invoke(app, ["compare", str(d), "--out", str(tmp_path / "c.png")])
+    res = run_cli(capsys, "compare", d, "--out", tmp_path / "c.png")
     assert res.exit_code == 0, res.output
     assert calls == [log]
-    res = CliRunner().invoke(
-        app, ["compare", str(d), "--no-ground-truth", "--out", str(tmp_path / "c.png")]
-    )
+    res = run_cli(capsys, "compare", d, "--no-ground-truth", "--out", tmp_path / "c.png")
     assert res.exit_code == 0 and calls == [log]
 
 

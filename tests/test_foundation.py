@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "proprioslam"
 
@@ -77,12 +79,11 @@ def test_only_evaluation_reads_ground_truth_topics() -> None:
         assert "read_ground_truth" not in text or path.name == "cli.py", path
 
 
-def test_version_command() -> None:
-    from typer.testing import CliRunner
+def test_version_command(capsys: pytest.CaptureFixture[str]) -> None:
+    from cli_run import run_cli
 
     from proprioslam import __version__
-    from proprioslam.cli import app
 
-    result = CliRunner().invoke(app, ["--version"])
+    result = run_cli(capsys, "--version")
     assert result.exit_code == 0
     assert __version__ in result.output

@@ -10,9 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from cli_run import run_cli
 
-from proprioslam.cli import app
 from proprioslam.config import ConfigError, MapConfig, load_config
 from proprioslam.pipeline import choose_nodes, replace_trajectory, run, write_outputs
 from proprioslam.robot import compose, relative
@@ -209,37 +208,39 @@ def test_pose_graph_reloads_in_gtsam(demo_outputs: tuple[Path, Path]) -> None:
 
 
 # ------------------------------------------------------------------ the CLI's errors
-def _invoke(*args: str):
-    return CliRunner().invoke(app, list(args))
-
-
-def test_map_refuses_missing_log_without_a_traceback(tmp_path: Path) -> None:
+def test_map_refuses_missing_log_without_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "out"
-    result = _invoke("map", str(tmp_path / "nope.mcap"), "--out", str(out))
+    result = run_cli(capsys, "map", tmp_path / "nope.mcap", "--out", out)
     assert result.exit_code != 0
     assert "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert not out.exists()
 
 
-def test_map_refuses_a_file_that_is_not_mcap(tmp_path: Path) -> None:
+def test_map_refuses_a_file_that_is_not_mcap(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_text("this is not a log\n")
     out = tmp_path / "out"
-    result = _invoke("map", str(junk), "--out", str(out))
+    result = run_cli(capsys, "map", junk, "--out", out)
     assert result.exit_code != 0 and "error:" in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
 
 
-def test_map_refuses_an_existing_folder_and_bad_config(tmp_path: Path) -> None:
+def test_map_refuses_an_existing_folder_and_bad_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "out"
     out.mkdir()
-    result = _invoke("map", str(DEMO), "--out", str(out))
+    result = run_cli(capsys, "map", DEMO, "--out", out)
     assert result.exit_code != 0 and "--force" in result.output
     cfg = tmp_path / "c.json"
     cfg.write_text("{not json")
-    result = _invoke("map", str(DEMO), "--out", str(tmp_path / "o2"), "--config", str(cfg))
+    result = run_cli(capsys, "map", DEMO, "--out", tmp_path / "o2", "--config", cfg)
     assert result.exit_code != 0 and "cannot parse config" in result.output
     assert not (tmp_path / "o2").exists()
 

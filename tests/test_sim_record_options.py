@@ -5,9 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from proprioslam.cli import app
+from cli_run import run_cli
 
 
 def _capture(monkeypatch: pytest.MonkeyPatch) -> dict:
@@ -23,7 +21,7 @@ def _capture(monkeypatch: pytest.MonkeyPatch) -> dict:
 
 
 def test_wall_style_block_length_and_per_joint_bias_options(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from sim.tube import TubeConfig
     from sim.world import SimConfig
@@ -31,16 +29,18 @@ def test_wall_style_block_length_and_per_joint_bias_options(
     seen = _capture(monkeypatch)
     args = ["record", "--out", str(tmp_path / "r.mcap"), "--wall-style", "blocky"]
     args += ["--block-length", "0.2", "--joint-bias-std-deg", "1.5", "--noise-seed", "3"]
-    result = CliRunner().invoke(app, args)
+    result = run_cli(capsys, *args)
     assert "stop here" in result.output
     assert seen["tube"] == TubeConfig(wall_style="blocky", block_length=0.2)
     assert seen["sim"] == SimConfig(joint_bias_std_deg=1.5, seed=3)
 
 
-def test_bad_wall_style_is_one_clear_line(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_bad_wall_style_is_one_clear_line(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     seen = _capture(monkeypatch)
     out = tmp_path / "r.mcap"
-    result = CliRunner().invoke(app, ["record", "--out", str(out), "--wall-style", "bricks"])
+    result = run_cli(capsys, "record", "--out", out, "--wall-style", "bricks")
     assert result.exit_code != 0 and not seen
     assert "wall_style must be one of" in result.output
     assert "Traceback" not in result.output and not out.exists()

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from cli_run import run_cli
 
 from proprioslam import sweep
-from proprioslam.cli import app
 from proprioslam.sweep import RunSpec, SweepError
 
 
@@ -208,8 +207,10 @@ def test_box_plot_has_one_panel_per_parameter(tmp_path: Path) -> None:
         (["--param", "wall-friction", "--values", "0.1", "--tubes", "0"], "--tubes must be"),
     ],
 )
-def test_cli_sweep_bad_arguments_are_one_line(tmp_path: Path, args: list, message: str) -> None:
-    res = CliRunner().invoke(app, ["sweep", *args, "--out", str(tmp_path / "s")])
+def test_cli_sweep_bad_arguments_are_one_line(
+    tmp_path: Path, args: list, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    res = run_cli(capsys, "sweep", *args, "--out", tmp_path / "s")
     assert res.exit_code != 0
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], res.output

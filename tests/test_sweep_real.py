@@ -8,18 +8,18 @@ import math
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from proprioslam.cli import app
+from cli_run import run_cli
 
 
 @pytest.mark.slow
-def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
+def test_tiny_wall_friction_sweep_end_to_end(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     pytest.importorskip("sim.recorder", reason="sim.recorder (the run recorder) not there yet")
     out = tmp_path / "sweep"
     args = ["sweep", "--param", "wall-friction", "--values", "0.3,0.9", "--tubes", "2"]
     args += ["--length", "3", "--jobs", "2", "--out", str(out)]
-    res = CliRunner().invoke(app, args)
+    res = run_cli(capsys, *args)
     assert res.exit_code == 0, res.output
     with open(out / "results.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -47,7 +47,7 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
     stamps = [
         (p.stat().st_mtime_ns, (p.parent / "map" / "report.json").stat().st_mtime_ns) for p in logs
     ]
-    res = CliRunner().invoke(app, args)
+    res = run_cli(capsys, *args)
     assert res.exit_code == 0, res.output
     assert stamps == [
         (p.stat().st_mtime_ns, (p.parent / "map" / "report.json").stat().st_mtime_ns) for p in logs
@@ -57,13 +57,13 @@ def test_tiny_wall_friction_sweep_end_to_end(tmp_path: Path) -> None:
     # Remap with another estimator config: the logs stay, every map is made again with it.
     cfg = tmp_path / "cfg.json"
     cfg.write_text('{"graph": {"method": "isam2"}}')
-    res = CliRunner().invoke(app, [*args, "--remap", "--config", str(cfg)])
+    res = run_cli(capsys, *args, "--remap", "--config", cfg)
     assert res.exit_code == 0, res.output
     assert [p.stat().st_mtime_ns for p in logs] == [s[0] for s in stamps]
     for p in logs:
         assert (p.parent / "map" / "report.json").stat().st_mtime_ns > stamps[logs.index(p)][1]
         used = json.loads((p.parent / "map" / "config.json").read_text())
         assert used["graph"]["method"] == "isam2"
-    res = CliRunner().invoke(app, [*args, "--config", str(tmp_path / "missing.json")])
+    res = run_cli(capsys, *args, "--config", tmp_path / "missing.json")
     assert res.exit_code != 0 and "config file not found" in res.output
     assert "Traceback" not in res.output
