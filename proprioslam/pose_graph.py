@@ -20,22 +20,41 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import gtsam
 import numpy as np
 
 from proprioslam.atomic import atomic_write_text
 
 __all__ = ["ROBUST_KERNELS", "FactorResidual", "PoseGraph", "PoseGraphError"]
 
-# Name -> constructor of GTSAM's m-estimator, each taking its tuning constant k.
+
+class _LazyGtsam:
+    """GTSAM, imported at its first use.
+
+    Why: its import takes ~0.15 s, and `proprioslam map` would pay it at start-up, before the
+    log is even read; imported where the first graph is built, it falls in a stretch where a
+    second core is busy with the raw map (`pipeline.run`). Any attribute loads the real module
+    and puts it in this module's namespace, so later uses are plain attribute lookups.
+    """
+
+    def __getattr__(self, name: str) -> object:
+        import gtsam as module
+
+        globals()["gtsam"] = module
+        return getattr(module, name)
+
+
+gtsam = _LazyGtsam()
+
+# Name -> GTSAM m-estimator (class in gtsam.noiseModel.mEstimator), each created from its
+# tuning constant k.
 _KERNELS = {
-    "huber": gtsam.noiseModel.mEstimator.Huber.Create,
-    "cauchy": gtsam.noiseModel.mEstimator.Cauchy.Create,
-    "tukey": gtsam.noiseModel.mEstimator.Tukey.Create,
-    "geman_mcclure": gtsam.noiseModel.mEstimator.GemanMcClure.Create,
-    "dcs": gtsam.noiseModel.mEstimator.DCS.Create,
-    "welsch": gtsam.noiseModel.mEstimator.Welsch.Create,
-    "fair": gtsam.noiseModel.mEstimator.Fair.Create,
+    "huber": "Huber",
+    "cauchy": "Cauchy",
+    "tukey": "Tukey",
+    "geman_mcclure": "GemanMcClure",
+    "dcs": "DCS",
+    "welsch": "Welsch",
+    "fair": "Fair",
 }
 ROBUST_KERNELS: tuple[str, ...] = tuple(_KERNELS)
 
@@ -222,7 +241,7 @@ class PoseGraph:
                 )
             if not (isinstance(robust_k, int | float) and math.isfinite(robust_k) and robust_k > 0):
                 raise PoseGraphError(f"robust_k must be a positive number, got {robust_k!r}")
-            kernel = _KERNELS[name](float(robust_k))
+            kernel = getattr(gtsam.noiseModel.mEstimator, _KERNELS[name]).Create(float(robust_k))
             model = gtsam.noiseModel.Robust.Create(kernel, base)
             robust = name
         else:
