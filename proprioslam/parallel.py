@@ -22,11 +22,14 @@ import time
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
-__all__ = ["Background", "WorkerError", "workers"]
+__all__ = ["Background", "Inbox", "WorkerError", "workers"]
 
 T = TypeVar("T")
 
 _ENV = "PROPRIOSLAM_WORKERS"
+# this process's ends of the pipes of jobs still running: a new worker closes its copies, so
+# that a job's end of file (its caller is done sending) does not wait for an unrelated worker
+_PARENT_FDS: set[int] = set()
 
 
 class WorkerError(RuntimeError):
@@ -49,31 +52,101 @@ def _can_fork() -> bool:
     return hasattr(os, "fork") and workers() >= 2
 
 
+class Inbox:
+    """What the caller sends a running job (`Background.send`), in order; ``get`` waits."""
+
+    def __init__(self, fd: int = -1) -> None:
+        self._pipe = os.fdopen(fd, "rb", closefd=True) if fd >= 0 else None
+        self._queue: list[Any] = []  # the in-process case: everything was sent before the run
+
+    def close(self) -> None:
+        """Stop listening: a caller still sending gets a broken pipe instead of waiting."""
+        if self._pipe is not None:
+            self._pipe.close()
+
+    def get(self) -> Any:
+        """The next object sent; raises EOFError when the caller sends nothing more."""
+        if self._pipe is None:
+            if not self._queue:
+                raise EOFError("nothing more was sent to this job")
+            return self._queue.pop(0)
+        return pickle.load(self._pipe)
+
+
 class Background(Generic[T]):
     """``fn(*args, **kwargs)`` computed in a forked child while the caller goes on.
 
     ``result()`` returns the value (or raises what ``fn`` raised); ``elapsed_s`` is the time the
     work itself took. Start a job only where no other thread of this process is running
     (outside thread pools): a forked child holds only the forking thread.
+
+    With ``inbox=True`` the function also gets ``inbox=`` (an `Inbox`): inputs that are not
+    ready when the job starts are sent later with ``send``, and the job waits for them where
+    it needs them. In-process (one worker), such a job runs at ``result()``, after every send.
     """
 
-    def __init__(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> None:
+    def __init__(
+        self, fn: Callable[..., T], *args: Any, inbox: bool = False, **kwargs: Any
+    ) -> None:
         self.elapsed_s = 0.0
         self._pid = 0
         self._fd = -1
+        self._send_pipe = None
         self._done = False
         self._value: Any = None
         self._error: BaseException | None = None
+        self._inbox = Inbox() if inbox else None
         if not _can_fork():
-            self._run_here(fn, args, kwargs)
+            if inbox:  # waits for what will be sent
+                self._deferred = (fn, args, kwargs)
+            else:
+                self._run_here(fn, args, kwargs)
             return
         read_fd, write_fd = os.pipe()
+        if inbox:
+            in_read, in_write = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: compute, send, and end without running any cleanup
             os.close(read_fd)
+            for fd in _PARENT_FDS:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            if inbox:
+                os.close(in_write)
+                kwargs = {**kwargs, "inbox": Inbox(in_read)}
             _child(write_fd, fn, args, kwargs)
         os.close(write_fd)
+        if inbox:
+            os.close(in_read)
+            self._send_pipe = os.fdopen(in_write, "wb", closefd=True)
+            _PARENT_FDS.add(in_write)
         self._pid, self._fd = pid, read_fd
+        _PARENT_FDS.add(read_fd)
+
+    def send(self, obj: Any) -> None:
+        """Give a job started with ``inbox=True`` its next input."""
+        if self._inbox is None:
+            raise ValueError("this job was started without an inbox")
+        if self._send_pipe is None:
+            if not self._done:
+                self._inbox._queue.append(obj)
+            return
+        try:
+            pickle.dump(obj, self._send_pipe, protocol=pickle.HIGHEST_PROTOCOL)
+            self._send_pipe.flush()
+        except BrokenPipeError:
+            pass  # the job has ended (it failed, or needed no more): result() says which
+
+    def _close_inbox(self) -> None:
+        if self._send_pipe is not None:
+            _PARENT_FDS.discard(self._send_pipe.fileno())
+            try:
+                self._send_pipe.close()
+            except BrokenPipeError:
+                pass
+            self._send_pipe = None
 
     def _run_here(self, fn: Callable[..., T], args: tuple, kwargs: dict) -> None:
         start = time.perf_counter()
@@ -86,7 +159,11 @@ class Background(Generic[T]):
 
     def result(self) -> T:
         """The function's value; waits for the worker. Raises what the function raised."""
+        if not self._done and self._pid == 0:  # in-process, with an inbox
+            fn, args, kwargs = self._deferred
+            self._run_here(fn, args, {**kwargs, "inbox": self._inbox})
         if not self._done:
+            self._close_inbox()  # the job gets EOFError if it waits for more
             self._collect()
         if self._error is not None:
             raise self._error
@@ -94,17 +171,21 @@ class Background(Generic[T]):
 
     def cancel(self) -> None:
         """Stop a worker whose result is no longer wanted (the caller is failing)."""
-        if self._done or not self._pid:
+        if self._done:
             return
-        try:
-            os.kill(self._pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        os.close(self._fd)
-        os.waitpid(self._pid, 0)
+        if self._pid:
+            try:
+                os.kill(self._pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._close_inbox()
+            _PARENT_FDS.discard(self._fd)
+            os.close(self._fd)
+            os.waitpid(self._pid, 0)
         self._done, self._error = True, WorkerError("worker cancelled")
 
     def _collect(self) -> None:
+        _PARENT_FDS.discard(self._fd)
         chunks = []
         with os.fdopen(self._fd, "rb", closefd=True) as pipe:
             while chunk := pipe.read(1 << 20):
@@ -140,6 +221,8 @@ def _child(write_fd: int, fn: Callable, args: tuple, kwargs: dict) -> None:
         except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
             payload = (False, exc, 0.0)
         elapsed = time.perf_counter() - start
+        if isinstance(kwargs.get("inbox"), Inbox):
+            kwargs["inbox"].close()  # a caller blocked in send() must not wait for us
         payload = (payload[0], payload[1], elapsed)
         try:
             data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)

@@ -27,7 +27,7 @@ from proprioslam.contact import Contacts, detect_contacts, place_contacts
 from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
 from proprioslam.motion_model import MotionEstimate, estimate_motion
 from proprioslam.occupancy_grid import OccupancyGrid, build_grid
-from proprioslam.parallel import Background
+from proprioslam.parallel import Background, Inbox
 from proprioslam.pose_graph import PoseGraph
 from proprioslam.robot import compose, invert, relative, wrap_angle
 from proprioslam.runlog import Run, read_run
@@ -308,6 +308,22 @@ def raw_self_occupancy(
     return occ, free_space(place_self_occupancy(occ, raw_poses[node_samples]), cfg)
 
 
+def _evaluate(result: Result, ground_truth: Any, inbox: Inbox | None = None) -> tuple:
+    """`proprioslam.evaluation.report.evaluation_of`, imported here (in a worker: there).
+
+    ``inbox``: the optimised map's free space arrives there once it is merged; the figures
+    that do not need it are computed first.
+    """
+    from proprioslam.evaluation.report import evaluation_of
+
+    def optimised_free_space() -> Any:
+        if result.free_space_optimised is None and inbox is not None:
+            result.free_space_optimised = inbox.get()
+        return result.free_space_optimised
+
+    return evaluation_of(result, ground_truth, optimised_free_space=optimised_free_space)
+
+
 def run(
     log: str | Path | Run,
     config: MapConfig | None = None,
@@ -358,11 +374,6 @@ def run(
     except BaseException:
         raw_map.cancel()
         raise
-    with _stage(timing, "self_occupancy", progress):
-        occ, free_raw = raw_map.result()
-        free_opt = free_space(place_self_occupancy(occ, node_opt), cfg.self_occupancy)
-    # the stage's work: the worker's part plus what was left to do here
-    timing["self_occupancy"] += raw_map.elapsed_s
     with _stage(timing, "contacts", progress):
         contacts = detect_contacts(
             run_.t,
@@ -374,8 +385,10 @@ def run(
             run_.robot,
             cfg.contact,
         )
-    with _stage(timing, "occupancy_grid", progress):
-        grid = build_grid(free_opt, place_contacts(contacts, node_opt), cfg.grid)
+    with _stage(timing, "self_occupancy", progress):
+        occ, free_raw = raw_map.result()
+    # the stage's work: the worker's part, and below the optimised map's union done here
+    timing["self_occupancy"] += raw_map.elapsed_s
     result = Result(
         run=run_,
         config=cfg,
@@ -391,21 +404,33 @@ def run(
         self_occupancy=occ,
         contacts=contacts,
         free_space_raw=free_raw,
-        free_space_optimised=free_opt,
-        grid=grid,
+        free_space_optimised=None,  # merged next
+        grid=None,
         graph=graph,
         timing_s=timing,
     )
-    if evaluate:
-        from proprioslam.evaluation.report import evaluation_of
-
-        if background_evaluation:
-            result.pending_evaluation = Background(evaluation_of, result, ground_truth)
-        else:
-            with _stage(timing, "evaluation", progress):
-                result.evaluation, result.trajectory_ground_truth = evaluation_of(
-                    result, ground_truth
-                )
+    if evaluate and background_evaluation:
+        # Everything but the optimised map's figures is scored on the second core while the
+        # optimised map is merged here; the worker is sent that map when it is ready.
+        result.pending_evaluation = Background(_evaluate, result, ground_truth, inbox=True)
+    try:
+        with _stage(timing, "self_occupancy", progress):
+            result.free_space_optimised = free_space(
+                place_self_occupancy(occ, node_opt), cfg.self_occupancy
+            )
+        with _stage(timing, "occupancy_grid", progress):
+            result.grid = build_grid(
+                result.free_space_optimised, place_contacts(contacts, node_opt), cfg.grid
+            )
+    except BaseException:
+        if result.pending_evaluation is not None:
+            result.pending_evaluation.cancel()
+        raise
+    if result.pending_evaluation is not None:
+        result.pending_evaluation.send(result.free_space_optimised)
+    elif evaluate:
+        with _stage(timing, "evaluation", progress):
+            result.evaluation, result.trajectory_ground_truth = _evaluate(result, ground_truth)
     return result
 
 

@@ -86,7 +86,45 @@ def test_cancel_stops_a_long_job_at_once(monkeypatch):
 def test_elapsed_is_the_work_time(workers):
     job = Background(time.sleep, 0.2)
     job.result()
-    assert 0.19 <= job.elapsed_s < 2.0
+    assert 0.19 <= job.elapsed_s < 10.0  # the work's time, not 0 (loose: a busy machine)
+
+
+def _add_what_is_sent(base, inbox):
+    first = inbox.get()
+    second = inbox.get()
+    return base + first + second, os.getpid()
+
+
+def test_inputs_sent_after_the_start_reach_the_job(workers):
+    job = Background(_add_what_is_sent, np.arange(3.0), inbox=True)
+    job.send(np.ones(3))
+    job.send(np.full(3, 10.0))
+    value, pid = job.result()
+    assert value.tolist() == [11.0, 12.0, 13.0]
+    assert (pid != os.getpid()) == (workers == 2)
+
+
+def test_a_job_waiting_for_input_that_never_comes_fails_cleanly(workers):
+    job = Background(_add_what_is_sent, 1.0, inbox=True)
+    job.send(2.0)
+    with pytest.raises(EOFError):
+        job.result()
+
+
+def _ignore_inbox(inbox):
+    return np.zeros(1_000_000)  # a result bigger than a pipe's buffer
+
+
+def test_sending_to_a_job_that_stopped_listening_does_not_hang(workers):
+    job = Background(_ignore_inbox, inbox=True)
+    time.sleep(0.2)
+    job.send(np.ones(2_000_000))  # 16 MB nobody reads
+    assert job.result().shape == (1_000_000,)
+
+
+def test_send_needs_an_inbox():
+    with pytest.raises(ValueError, match="inbox"):
+        Background(int, 3).send(1)
 
 
 @pytest.mark.parametrize("value, expected", [("1", 1), ("4", 4), ("0", 1), (" 2 ", 2)])

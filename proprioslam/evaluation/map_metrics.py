@@ -18,6 +18,7 @@ All inputs are in the ground truth's world frame: the caller moves estimates the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -303,18 +304,23 @@ def _map_metrics(
 
 
 def evaluate_maps(
-    maps: dict[str, tuple[BaseGeometry, np.ndarray]],
+    maps: dict[str, tuple[BaseGeometry, np.ndarray] | Callable[[], tuple]],
     left: np.ndarray,
     right: np.ndarray,
     body_points: np.ndarray,
     cfg: MapMetricsConfig | None = None,
 ) -> dict[str, float]:
     """Flat report keys for several maps, e.g. ``{"raw": (free, contacts), "optimised": ...}``
-    gives ``free_space_iou_raw``, ``contact_precision_optimised``, ..."""
+    gives ``free_space_iou_raw``, ``contact_precision_optimised``, ...
+
+    A map may be given as a function returning its ``(free, contacts)``: it is called in
+    turn, after the maps before it are scored (a map still being computed elsewhere).
+    """
     cfg = cfg or MapMetricsConfig()
     truth = _truth(left, right, body_points, cfg)  # the same for every map: computed once
     out: dict[str, float] = {}
-    for name, (free, contacts) in maps.items():
+    for name, entry in maps.items():
+        free, contacts = entry() if callable(entry) else entry
         for key, value in _map_metrics(free, contacts, truth, cfg).to_dict().items():
             out[f"{key}_{name}"] = value
     return out

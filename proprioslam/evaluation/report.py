@@ -8,6 +8,7 @@ their first-pose frames (DESIGN.md).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -51,20 +52,37 @@ def evaluate_into(result: Result, gt: GroundTruth | None = None) -> None:
 
 
 def evaluation_of(
-    result: Result, gt: GroundTruth | None = None
+    result: Result,
+    gt: GroundTruth | None = None,
+    *,
+    optimised_free_space: Callable[[], Any] | None = None,
 ) -> tuple[dict[str, Any], tuple | None]:
     """The report figures and the true trajectory of ``result``, without changing it (what
-    a worker process computes and sends back)."""
+    a worker process computes and sends back). ``optimised_free_space``: see
+    `evaluate_result`."""
     if gt is None:
         gt = read_ground_truth(result.run.path)
-    figures = evaluate_result(result, gt) if gt is not None else {}
+    figures = (
+        evaluate_result(result, gt, optimised_free_space=optimised_free_space)
+        if gt is not None
+        else {}
+    )
     return figures, ground_truth_trajectory(result, gt)
 
 
 def evaluate_result(
-    result: Result, gt: GroundTruth | None = None, cfg: MapMetricsConfig | None = None
+    result: Result,
+    gt: GroundTruth | None = None,
+    cfg: MapMetricsConfig | None = None,
+    *,
+    optimised_free_space: Callable[[], Any] | None = None,
 ) -> dict[str, Any]:
-    """Report figures against ground truth; an empty dict when the log carries none."""
+    """Report figures against ground truth; an empty dict when the log carries none.
+
+    ``optimised_free_space``: called for the optimised map's free space when it is needed
+    (last), instead of reading ``result.free_space_optimised``, so that the other figures can
+    be computed while that map is still being merged.
+    """
     if gt is None:
         gt = read_ground_truth(result.run.path)
     if gt is None or gt.t.size == 0:
@@ -90,8 +108,13 @@ def evaluate_result(
                 to_frame(origin, result.free_space_raw),
                 to_frame(origin, points=result.contacts_raw),
             ),
-            "optimised": (
-                to_frame(origin, result.free_space_optimised),
+            "optimised": lambda: (  # last, and only when its turn comes
+                to_frame(
+                    origin,
+                    optimised_free_space()
+                    if optimised_free_space is not None
+                    else result.free_space_optimised,
+                ),
                 to_frame(origin, points=result.contacts_optimised),
             ),
         }
