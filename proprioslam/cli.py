@@ -23,13 +23,20 @@ DESCRIPTION = "Proprioceptive mapping of confined tubes from a snake robot's joi
 _METAVAR = {Path: "PATH", int: "INTEGER", float: "FLOAT", str: "TEXT"}
 
 
+class _UsageError(Exception):
+    """A command-line mistake, raised instead of printed so that `_parse` can choose which of
+    two to report; `main` prints it as one line and returns 2."""
+
+    def __init__(self, parser: argparse.ArgumentParser, message: str) -> None:
+        super().__init__(f"{parser.prog}: error: {message} (see '{parser.prog} --help')")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr and exit 2: a command's full usage
     (`record` has 34 options) would bury the message."""
 
     def error(self, message: str) -> NoReturn:
-        print(f"{self.prog}: error: {message} (see '{self.prog} --help')", file=sys.stderr)
-        raise SystemExit(2)
+        raise _UsageError(self, message)
 
 
 def _formatter(prog: str) -> argparse.HelpFormatter:
@@ -238,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
         options = vars(_parse(parser, args))
         del options["_parser"]
         options.pop("_function")(**options)
+    except _UsageError as error:
+        print(error, file=sys.stderr)
+        return 2
     except SystemExit as exc:
         return _exit_code(exc)
     except KeyboardInterrupt:
@@ -250,23 +260,29 @@ def main(argv: list[str] | None = None) -> int:
 def _parse(parser: argparse.ArgumentParser, args: list[str]) -> argparse.Namespace:
     """`parser.parse_args(args)`, but an unknown option is reported before a missing one (as
     click did): `map --bogus` says `unrecognized arguments: --bogus`, not that LOG is missing.
-    The first pass, with nothing required, only finds the unknown arguments."""
-    actions = list(parser._actions)
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            actions += [a for sub in action.choices.values() for a in sub._actions]
-    required = [a for a in actions if a.required]
-    for action in required:
-        action.required = False
+    Only after a usage error does a second pass, with nothing required, look for unknown
+    arguments (help and usage are always formatted with the real requirements)."""
     try:
-        namespace, extra = parser.parse_known_args(args)
-    finally:
+        return parser.parse_args(args)
+    except _UsageError:
+        actions = list(parser._actions)
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                actions += [a for sub in action.choices.values() for a in sub._actions]
+        required = [a for a in actions if a.required]
         for action in required:
-            action.required = True
-    if extra:
-        command_parser = getattr(namespace, "_parser", parser)
-        command_parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    return parser.parse_args(args)
+            action.required = False
+        try:
+            namespace, extra = parser.parse_known_args(args)
+        except _UsageError:
+            extra = []
+        finally:
+            for action in required:
+                action.required = True
+        if not extra:
+            raise
+    command_parser = getattr(namespace, "_parser", parser)
+    raise _UsageError(command_parser, f"unrecognized arguments: {' '.join(extra)}")
 
 
 def _exit_code(exc: SystemExit) -> int:

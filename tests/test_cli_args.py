@@ -72,6 +72,18 @@ def test_map_help_lists_its_options(capsys: pytest.CaptureFixture[str]) -> None:
         assert option in result.stdout, option
     assert "--evaluate, --no-evaluate" in result.stdout
     assert "Output folder (must not exist)." in result.stdout
+    assert result.stdout.startswith("usage: proprioslam map [-h] --out PATH")  # required: no []
+
+
+def test_help_shows_required_options_as_required(capsys: pytest.CaptureFixture[str]) -> None:
+    result = run_cli(capsys, "sweep", "--help")
+    assert result.exit_code == 0
+    usage = result.stdout.split("\n\n")[0]
+    for option in ("--param TEXT", "--values TEXT", "--out PATH"):
+        assert option in usage and f"[{option}]" not in usage, usage
+    assert "[--tubes INTEGER]" in usage
+    text = " ".join(result.stdout.split())  # the help is wrapped to the terminal's width
+    assert "Random tubes (seeds first-seed, +1, ...). (default: 10)" in text
 
 
 @pytest.mark.parametrize("name", COMMANDS)
