@@ -24,6 +24,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -66,13 +67,71 @@ def tool(name: str) -> str:
     return str(path) if path.exists() else shutil.which(name) or name
 
 
-def measure(cmd: list[str]) -> tuple[float, float, float]:
-    """Run `cmd` as a child: (wall seconds, its peak RSS in MB, its CPU seconds)."""
+def _tree(pid: int) -> list[int]:
+    """`pid` and all its descendants (Linux /proc)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                kids = Path(f"/proc/{p}/task/{task}/children").read_text().split()
+                todo.extend(int(k) for k in kids)
+        except OSError:
+            pass
+    return out
+
+
+def _pss_mb(pids: list[int]) -> float:
+    """Summed proportional set size of `pids` in MB: shared pages counted once in all."""
+    total = 0
+    for p in pids:
+        try:
+            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    total += int(line.split()[1])
+                    break
+        except OSError:
+            pass
+    return total / 1024.0
+
+
+class PssSampler(threading.Thread):
+    """Peak summed PSS of a process and its workers, sampled every 20 ms.
+
+    Why: `map` forks workers, and each one's RSS counts the pages it shares with its parent,
+    so ru_maxrss (the largest single process) is not the memory the run holds; the sum of
+    PSS over the process tree is (pages shared by k processes count 1/k in each).
+    """
+
+    def __init__(self, pid: int) -> None:
+        super().__init__(daemon=True)
+        self.pid, self.peak_mb, self._halt = pid, 0.0, threading.Event()
+
+    def run(self) -> None:
+        while not self._halt.is_set():
+            self.peak_mb = max(self.peak_mb, _pss_mb(_tree(self.pid)))
+            self._halt.wait(0.02)
+
+    def stop(self) -> float:
+        self._halt.set()
+        self.join()
+        return self.peak_mb
+
+
+def measure(cmd: list[str], pss: bool = False) -> tuple[float, float, float, float | None]:
+    """Run `cmd` as a child: (wall seconds, its peak RSS in MB, its CPU seconds, and with
+    ``pss`` the peak summed PSS of it and its workers in MB). Workers are reaped by the child,
+    so its rusage includes their CPU time and the largest RSS of any of them."""
     with tempfile.TemporaryFile() as err_file:  # a file, not a pipe: no deadlock on chatter
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err_file)
+        sampler = PssSampler(proc.pid) if pss and Path("/proc/self/smaps_rollup").exists() else None
+        if sampler is not None:
+            sampler.start()
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - start
+        peak_pss = sampler.stop() if sampler is not None else None
         proc.returncode = os.waitstatus_to_exitcode(status)
         err_file.seek(0)
         err = err_file.read().decode(errors="replace")
@@ -80,7 +139,7 @@ def measure(cmd: list[str]) -> tuple[float, float, float]:
         last = (err.strip().splitlines() or ["?"])[-1]
         raise SystemExit(f"error: {' '.join(cmd)} failed: {last}")
     # ru_maxrss is in KiB on Linux
-    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime
+    return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime, peak_pss
 
 
 def ensure_log(length: float, seed: int, logs: Path) -> tuple[Path, float | None]:
@@ -106,12 +165,16 @@ def bench_one(log: Path, repeats: int) -> dict:
         out = Path(tmp) / "map"
         for _ in range(repeats):
             cmd = [tool("proprioslam"), "map", str(log), "--out", str(out), "--force"]
-            wall, peak, cpu = measure(cmd)
+            wall, peak, cpu, _ = measure(cmd)
             walls.append(wall)
             rss.append(peak)
             cpus.append(cpu)
             report = json.loads((out / "report.json").read_text())
             stages.append(report.get("timing_s", {}))
+        # one more run for the memory of the whole process tree (its sampling costs CPU, so
+        # it is kept out of the timed runs)
+        _, peak, _, pss = measure(cmd, pss=True)
+        rss.append(peak)
     stage_names = sorted({k for s in stages for k in s})
     return {
         "log": str(log.relative_to(HERE.parent)) if log.is_relative_to(HERE.parent) else str(log),
@@ -126,6 +189,7 @@ def bench_one(log: Path, repeats: int) -> dict:
         "cpu_s_median": round(statistics.median(cpus), 3),
         "cpu_s_all": [round(c, 3) for c in cpus],
         "peak_rss_mb_max": round(max(rss), 1),
+        "peak_pss_tree_mb": None if pss is None else round(pss, 1),
         "pipeline_timing_s_median": {
             k: round(statistics.median(s.get(k, 0.0) for s in stages), 4) for k in stage_names
         },
@@ -142,7 +206,7 @@ def bench_startup(repeats: int) -> dict:
     """Wall and CPU seconds of a child that only imports what `proprioslam map` imports."""
     walls, cpus = [], []
     for _ in range(repeats):
-        wall, _, cpu = measure([sys.executable, "-c", STARTUP_IMPORTS])
+        wall, _, cpu, _ = measure([sys.executable, "-c", STARTUP_IMPORTS])
         walls.append(wall)
         cpus.append(cpu)
     return {
@@ -182,7 +246,8 @@ def main() -> None:
         print(
             f"{length:g} m: map {row['wall_s_median']:.2f} s wall, "
             f"{row['cpu_s_median']:.2f} s CPU (medians of {args.repeats}), "
-            f"peak RSS {row['peak_rss_mb_max']:.0f} MB, {row['n_samples']} samples"
+            f"peak RSS {row['peak_rss_mb_max']:.0f} MB (one process), whole tree "
+            f"{row['peak_pss_tree_mb'] or float('nan'):.0f} MB PSS, {row['n_samples']} samples"
         )
     goal_rows = [r for r in rows if r["length_m"] == GOAL["length_m"]]
     result = {
@@ -191,13 +256,17 @@ def main() -> None:
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "machine": machine(),
         "what": "`proprioslam map LOG --out DIR --force` in a child process: wall time "
-        "(start-up included), the child's CPU time (user + sys) and peak RSS (ru_maxrss)",
+        "(start-up included), the child's CPU time (user + sys, its workers included) and peak "
+        "RSS (ru_maxrss: the largest single process), and in one more run the peak summed PSS "
+        "of the child and its forked workers (the memory the run holds)",
+        "workers": os.environ.get("PROPRIOSLAM_WORKERS", "default (min(2, CPUs))"),
         "goal": GOAL,
         "goal_met": (
             None
             if not goal_rows
             else goal_rows[0]["wall_s_median"] < GOAL["wall_s"]
-            and goal_rows[0]["peak_rss_mb_max"] < GOAL["peak_rss_mb"]
+            and max(goal_rows[0]["peak_rss_mb_max"], goal_rows[0]["peak_pss_tree_mb"] or 0.0)
+            < GOAL["peak_rss_mb"]
         ),
         "startup": startup,
         "results": rows,
