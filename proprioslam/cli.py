@@ -244,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         options = vars(_parse(parser, args))
         del options["_parser"]
+        _check_environment()
         options.pop("_function")(**options)
     except _UsageError as error:
         print(error, file=sys.stderr)
@@ -255,6 +256,16 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `proprioslam info LOG | head`: the reader left, nothing to say
         return 1
     return 0
+
+
+def _check_environment() -> None:
+    """Settings read from the environment, checked before any work starts (one line)."""
+    from proprioslam.parallel import workers
+
+    try:
+        workers()
+    except ValueError as exc:
+        fail(str(exc))
 
 
 def _parse(parser: argparse.ArgumentParser, args: list[str]) -> argparse.Namespace:

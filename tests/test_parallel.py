@@ -170,3 +170,15 @@ def test_a_map_is_the_same_with_one_process_or_two(tmp_path, monkeypatch):
             assert "free_space_iou_optimised" in ra
         else:
             assert (outs["1"] / name).read_bytes() == b, name
+
+
+def test_a_bad_workers_setting_is_one_line_from_the_cli(monkeypatch, capsys, tmp_path):
+    from cli_run import run_cli
+
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", "two")
+    res = run_cli(capsys, "map", DEMO, "--out", str(tmp_path / "m"))
+    assert res.exit_code == 1
+    assert res.stderr.strip().splitlines() == [
+        "error: PROPRIOSLAM_WORKERS must be a whole number, got 'two'"
+    ]
+    assert not (tmp_path / "m").exists()
