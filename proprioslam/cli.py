@@ -345,9 +345,11 @@ def map_command(
         fail(f"output folder exists: {out} (use --force to replace it)")
     from proprioslam.parallel import Background
 
-    # The log (and its ground truth) is read by a worker process while this one imports the
-    # estimator (numba, GTSAM, shapely: most of a second); the reading needs none of it.
-    reader = Background(read_inputs, log, allow_truncated, evaluate)
+    # The log and its ground truth are read by two worker processes while this one imports
+    # the estimator (numba, shapely: most of a second); the reading needs none of it, and the
+    # ground truth is needed only once the map is evaluated.
+    reader = Background(read_log_timed, log, allow_truncated)
+    truth = Background(read_truth, log) if evaluate else None
     from rich.console import Console
 
     from proprioslam.config import ConfigError, load_config
@@ -359,17 +361,24 @@ def map_command(
         try:
             cfg = load_config(config)
         except BaseException:
-            reader.cancel()
+            for job in (reader, truth):
+                if job is not None:
+                    job.cancel()
             raise
         with console.status("reading log") as status:
-            run_, ground_truth, read_s = reader.result()
+            try:
+                run_, read_s = reader.result()
+            except BaseException:
+                if truth is not None:
+                    truth.cancel()
+                raise
             result = run(
                 run_,
                 cfg,
                 allow_truncated=allow_truncated,
                 evaluate=evaluate,
                 progress=lambda stage: status.update(stage.replace("_", " ")),
-                ground_truth=ground_truth,
+                ground_truth=truth.result if truth is not None else None,
                 background_evaluation=True,
             )
             result.timing_s["read_log"] = read_s
@@ -382,23 +391,23 @@ def map_command(
     print(f"wrote {out}/")
 
 
-def read_inputs(log: Path, allow_truncated: bool, evaluate: bool) -> tuple:
-    """The run log as the estimator sees it, its ground truth (None when it has none or the
-    map is not evaluated) and the seconds the run's part took: `map`'s reading, done in a
-    worker process."""
+def read_log_timed(log: Path, allow_truncated: bool) -> tuple:
+    """The run log as the estimator sees it, and the seconds its reading took (`map`'s
+    reading, done in a worker process)."""
     import time
 
     from proprioslam.runlog import read_run
 
     start = time.perf_counter()
     run_ = read_run(log, allow_truncated=allow_truncated)
-    read_s = time.perf_counter() - start
-    ground_truth = None
-    if evaluate:
-        from proprioslam.evaluation.ground_truth import read_ground_truth
+    return run_, time.perf_counter() - start
 
-        ground_truth = read_ground_truth(log)
-    return run_, ground_truth, read_s
+
+def read_truth(log: Path) -> object:
+    """The log's ground truth, or None when it has none (evaluation code reads it)."""
+    from proprioslam.evaluation.ground_truth import read_ground_truth
+
+    return read_ground_truth(log)
 
 
 def summary_line(report: dict) -> str:

@@ -337,7 +337,9 @@ def run(
     """Reconstruct the map of one run: the paper's steps, in order.
 
     ``ground_truth``: the log's ground truth (`proprioslam.evaluation.ground_truth`) when the
-    caller has read it already; None reads it from the log if the map is evaluated.
+    caller has read it already, or a function returning it (called when the evaluation
+    starts: the caller may still be reading it); None reads it from the log if the map is
+    evaluated.
     ``background_evaluation``: score the map in a worker process while the caller goes on
     (writing the outputs); `Result.wait_evaluation` (called by `report` and `write_outputs`)
     collects it.
@@ -409,6 +411,8 @@ def run(
         graph=graph,
         timing_s=timing,
     )
+    if evaluate and callable(ground_truth):
+        ground_truth = ground_truth()
     if evaluate and background_evaluation:
         # Everything but the optimised map's figures is scored on the second core while the
         # optimised map is merged here; the worker is sent that map when it is ready.
