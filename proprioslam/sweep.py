@@ -18,6 +18,7 @@ import csv
 import io
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -206,6 +207,11 @@ Progress = Callable[[int, int, dict[str, Any], bool], None]
 """progress(done, total, row, skipped) after each run finishes or is found complete."""
 
 
+def _one_map_worker() -> None:
+    """Sweep job initialiser: this job's maps use one process (see `run_sweep`)."""
+    os.environ["PROPRIOSLAM_WORKERS"] = "1"
+
+
 def run_sweep(
     specs: Sequence[RunSpec],
     out: str | Path,
@@ -245,7 +251,14 @@ def run_sweep(
 
     save()
     if pending:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(pending))) as pool:
+        n_jobs = min(jobs, len(pending))
+        # Each job's map would fork its own worker process (`proprioslam.parallel`); with
+        # several jobs the cores are taken already, so each maps in one process unless the
+        # user chose otherwise (PROPRIOSLAM_WORKERS).
+        one_each = n_jobs > 1 and not os.environ.get("PROPRIOSLAM_WORKERS", "").strip()
+        with ProcessPoolExecutor(
+            max_workers=n_jobs, initializer=_one_map_worker if one_each else None
+        ) as pool:
             futures: dict[Future, int] = {
                 pool.submit(execute, run_one, specs[i], out / "runs" / specs[i].name): i
                 for i in pending

@@ -225,3 +225,23 @@ def test_row_json_is_the_completion_marker(tmp_path: Path) -> None:
     assert sweep.completed_row(run_dir) == row
     (run_dir / sweep.ROW_FILE).write_text("{trunc")
     assert sweep.completed_row(run_dir) is None
+
+
+def _report_workers_setting(spec: RunSpec, run_dir: Path) -> dict:
+    import os
+
+    return {"n_samples": 1, "workers_env": os.environ.get("PROPRIOSLAM_WORKERS", "unset")}
+
+
+@pytest.mark.parametrize("jobs, env, expected", [(2, None, "1"), (1, None, "unset"), (2, "2", "2")])
+def test_parallel_jobs_map_in_one_process_each_unless_told(
+    tmp_path: Path, monkeypatch, jobs, env, expected
+) -> None:
+    """Two sweep jobs on two cores: each job's map must not fork a second worker too."""
+    if env is None:
+        monkeypatch.delenv("PROPRIOSLAM_WORKERS", raising=False)
+    else:
+        monkeypatch.setenv("PROPRIOSLAM_WORKERS", env)
+    specs = sweep.make_grid("wall-friction", [0.1, 0.3], [0], 20.0)
+    rows = sweep.run_sweep(specs, tmp_path, jobs=jobs, run_one=_report_workers_setting)
+    assert [r["workers_env"] for r in rows] == [expected, expected]
