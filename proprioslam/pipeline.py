@@ -27,13 +27,14 @@ from proprioslam.contact import Contacts, detect_contacts, place_contacts
 from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
 from proprioslam.motion_model import MotionEstimate, estimate_motion
 from proprioslam.occupancy_grid import OccupancyGrid, build_grid
+from proprioslam.parallel import Background, Inbox
 from proprioslam.pose_graph import PoseGraph
 from proprioslam.robot import compose, invert, relative, wrap_angle
 from proprioslam.runlog import Run, read_run
 from proprioslam.self_occupancy import (
     SelfOccupancy,
     collect_self_occupancy,
-    free_spaces,
+    free_space,
     place_self_occupancy,
 )
 from proprioslam.stable_pose import StablePose, detect_stable_poses
@@ -67,6 +68,8 @@ class Result:
     # (t, poses) true robot poses in this frame, set by evaluation code when the log has ground
     # truth (for trajectory_ground_truth.tum); no estimator stage reads it
     trajectory_ground_truth: tuple[np.ndarray, np.ndarray] | None = None
+    # an evaluation still running in a worker process (`run(..., background_evaluation=True)`)
+    pending_evaluation: Background | None = field(default=None, repr=False)
 
     @property
     def contacts_raw(self) -> np.ndarray:
@@ -76,8 +79,17 @@ class Result:
     def contacts_optimised(self) -> np.ndarray:
         return place_contacts(self.contacts, self.node_poses_optimised)
 
+    def wait_evaluation(self) -> None:
+        """Collect an evaluation that runs in a worker: `evaluation`, `trajectory_ground_truth`
+        and its time. Does nothing when none is pending; raises what the evaluation raised."""
+        job, self.pending_evaluation = self.pending_evaluation, None
+        if job is not None:
+            self.evaluation, self.trajectory_ground_truth = job.result()
+            self.timing_s["evaluation"] = job.elapsed_s
+
     def report(self) -> dict[str, Any]:
         """The figures of report.json (DESIGN.md fixed keys, plus a few more)."""
+        self.wait_evaluation()
         t = self.run.t
         steps = np.diff(self.trajectory_raw[:, :2], axis=0)
         accepted = [m for m in self.matches if m.accepted]
@@ -287,6 +299,31 @@ def replace_trajectory(
     return out
 
 
+def raw_self_occupancy(
+    run_: Run, raw_poses: np.ndarray, node_samples: np.ndarray, cfg: Any
+) -> tuple[SelfOccupancy, Any]:
+    """The self-occupancy, stored per node, and the raw map's free space (its union placed
+    with the raw node poses): everything of section VI that needs no optimised pose."""
+    occ = collect_self_occupancy(run_.t, run_.measured, raw_poses, node_samples, run_.robot, cfg)
+    return occ, free_space(place_self_occupancy(occ, raw_poses[node_samples]), cfg)
+
+
+def _evaluate(result: Result, ground_truth: Any, inbox: Inbox | None = None) -> tuple:
+    """`proprioslam.evaluation.report.evaluation_of`, imported here (in a worker: there).
+
+    ``inbox``: the optimised map's free space arrives there once it is merged; the figures
+    that do not need it are computed first.
+    """
+    from proprioslam.evaluation.report import evaluation_of
+
+    def optimised_free_space() -> Any:
+        if result.free_space_optimised is None and inbox is not None:
+            result.free_space_optimised = inbox.get()
+        return result.free_space_optimised
+
+    return evaluation_of(result, ground_truth, optimised_free_space=optimised_free_space)
+
+
 def run(
     log: str | Path | Run,
     config: MapConfig | None = None,
@@ -294,8 +331,19 @@ def run(
     allow_truncated: bool = False,
     evaluate: bool = True,
     progress: Progress | None = None,
+    ground_truth: Any = None,
+    background_evaluation: bool = False,
 ) -> Result:
-    """Reconstruct the map of one run: the paper's steps, in order."""
+    """Reconstruct the map of one run: the paper's steps, in order.
+
+    ``ground_truth``: the log's ground truth (`proprioslam.evaluation.ground_truth`) when the
+    caller has read it already, or a function returning it (called when the evaluation
+    starts: the caller may still be reading it); None reads it from the log if the map is
+    evaluated.
+    ``background_evaluation``: score the map in a worker process while the caller goes on
+    (writing the outputs); `Result.wait_evaluation` (called by `report` and `write_outputs`)
+    collects it.
+    """
     cfg = config or MapConfig()
     timing: dict[str, float] = {}
     with _stage(timing, "read_log", progress):
@@ -310,24 +358,24 @@ def run(
     with _stage(timing, "odometry", progress):
         node_samples = choose_nodes(run_.t.size, stable_poses)
         odometry = NodeOdometry(motion, node_samples)
-    with _stage(timing, "contour_matching", progress):
-        matches = match_candidates(stable_poses, motion, odometry, cfg)
-    with _stage(timing, "pose_graph", progress):
-        graph = build_graph(motion, odometry, stable_poses, matches, cfg)
-        optimised = graph.optimise(method=cfg.graph.method)
-        node_opt = np.array([optimised[k] for k in range(node_samples.size)])
-        marg = graph.marginals()
-        node_cov = np.array([marg[k] for k in range(node_samples.size)])
-        traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
     node_raw = motion.poses[node_samples]
-    with _stage(timing, "self_occupancy", progress):
-        occ = collect_self_occupancy(
-            run_.t, run_.measured, motion.poses, node_samples, run_.robot, cfg.self_occupancy
-        )
-        free_raw, free_opt = free_spaces(  # the two unions overlap on two cores
-            [place_self_occupancy(occ, node_raw), place_self_occupancy(occ, node_opt)],
-            cfg.self_occupancy,
-        )
+    # The raw map's self-occupancy needs only the raw poses: it is merged on a second core
+    # (a forked worker, `proprioslam.parallel`) while the contours are matched and the graph
+    # is optimised here.
+    raw_map = Background(raw_self_occupancy, run_, motion.poses, node_samples, cfg.self_occupancy)
+    try:
+        with _stage(timing, "contour_matching", progress):
+            matches = match_candidates(stable_poses, motion, odometry, cfg)
+        with _stage(timing, "pose_graph", progress):
+            graph = build_graph(motion, odometry, stable_poses, matches, cfg)
+            optimised = graph.optimise(method=cfg.graph.method)
+            node_opt = np.array([optimised[k] for k in range(node_samples.size)])
+            marg = graph.marginals()
+            node_cov = np.array([marg[k] for k in range(node_samples.size)])
+            traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
+    except BaseException:
+        raw_map.cancel()
+        raise
     with _stage(timing, "contacts", progress):
         contacts = detect_contacts(
             run_.t,
@@ -339,8 +387,10 @@ def run(
             run_.robot,
             cfg.contact,
         )
-    with _stage(timing, "occupancy_grid", progress):
-        grid = build_grid(free_opt, place_contacts(contacts, node_opt), cfg.grid)
+    with _stage(timing, "self_occupancy", progress):
+        occ, free_raw = raw_map.result()
+    # the stage's work: the worker's part, and below the optimised map's union done here
+    timing["self_occupancy"] += raw_map.elapsed_s
     result = Result(
         run=run_,
         config=cfg,
@@ -356,16 +406,35 @@ def run(
         self_occupancy=occ,
         contacts=contacts,
         free_space_raw=free_raw,
-        free_space_optimised=free_opt,
-        grid=grid,
+        free_space_optimised=None,  # merged next
+        grid=None,
         graph=graph,
         timing_s=timing,
     )
-    if evaluate:
+    if evaluate and callable(ground_truth):
+        ground_truth = ground_truth()
+    if evaluate and background_evaluation:
+        # Everything but the optimised map's figures is scored on the second core while the
+        # optimised map is merged here; the worker is sent that map when it is ready.
+        result.pending_evaluation = Background(_evaluate, result, ground_truth, inbox=True)
+    try:
+        with _stage(timing, "self_occupancy", progress):
+            result.free_space_optimised = free_space(
+                place_self_occupancy(occ, node_opt), cfg.self_occupancy
+            )
+        with _stage(timing, "occupancy_grid", progress):
+            result.grid = build_grid(
+                result.free_space_optimised, place_contacts(contacts, node_opt), cfg.grid
+            )
+    except BaseException:
+        if result.pending_evaluation is not None:
+            result.pending_evaluation.cancel()
+        raise
+    if result.pending_evaluation is not None:
+        result.pending_evaluation.send(result.free_space_optimised)
+    elif evaluate:
         with _stage(timing, "evaluation", progress):
-            from proprioslam.evaluation.report import evaluate_into
-
-            evaluate_into(result)
+            result.evaluation, result.trajectory_ground_truth = _evaluate(result, ground_truth)
     return result
 
 
@@ -381,15 +450,15 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
     os.chmod(tmp, public_mode(directory=True))  # mkdtemp makes 0700; outputs are to be shared
     try:
         start = time.perf_counter()
-        t = result.run.t
-        export.write_tum(tmp / "trajectory_raw.tum", t, result.trajectory_raw)
-        export.write_tum(tmp / "trajectory_optimised.tum", t, result.trajectory_optimised)
+        export.write_result_layers(tmp, result, trajectories=True)
+        result.graph.write_g2o(tmp / "pose_graph.g2o")
+        (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
+        written = time.perf_counter() - start
+        result.wait_evaluation()  # the ground truth's files need the evaluation's result
+        start = time.perf_counter()
         if result.trajectory_ground_truth is not None:
             export.write_tum(tmp / "trajectory_ground_truth.tum", *result.trajectory_ground_truth)
-        result.graph.write_g2o(tmp / "pose_graph.g2o")
-        export.write_result_layers(tmp, result)
-        (tmp / "config.json").write_text(json.dumps(result.config.to_dict(), indent=2) + "\n")
-        result.timing_s["write_outputs"] = time.perf_counter() - start
+        result.timing_s["write_outputs"] = written + time.perf_counter() - start
         report = result.report()
         (tmp / "report.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
         if out_dir.exists():
@@ -400,6 +469,8 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
         else:
             os.replace(tmp, out_dir)
     except BaseException:
+        if result.pending_evaluation is not None:
+            result.pending_evaluation.cancel()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
