@@ -343,13 +343,15 @@ def map_command(
     """Reconstruct the map of one run: motion model, contour matches, pose graph, map."""
     if out.exists() and not force:
         fail(f"output folder exists: {out} (use --force to replace it)")
+    from functools import partial
+
     from proprioslam.parallel import Background
 
-    # The log and its ground truth are read by two worker processes while this one imports
-    # the estimator (numba, shapely: most of a second); the reading needs none of it, and the
-    # ground truth is needed only once the map is evaluated.
+    # The log is read by a worker process while this one imports the estimator (numba,
+    # shapely: most of a second); the reading needs none of it. Its ground truth is read by
+    # another worker that `run` starts while the estimator's first stages run here: it is
+    # needed only once the map is evaluated.
     reader = Background(read_log_timed, log, allow_truncated)
-    truth = Background(read_truth, log) if evaluate else None
     from rich.console import Console
 
     from proprioslam.config import ConfigError, load_config
@@ -361,24 +363,17 @@ def map_command(
         try:
             cfg = load_config(config)
         except BaseException:
-            for job in (reader, truth):
-                if job is not None:
-                    job.cancel()
+            reader.cancel()
             raise
         with console.status("reading log") as status:
-            try:
-                run_, read_s = reader.result()
-            except BaseException:
-                if truth is not None:
-                    truth.cancel()
-                raise
+            run_, read_s = reader.result()
             result = run(
                 run_,
                 cfg,
                 allow_truncated=allow_truncated,
                 evaluate=evaluate,
                 progress=lambda stage: status.update(stage.replace("_", " ")),
-                ground_truth=truth.result if truth is not None else None,
+                ground_truth=partial(read_truth, log),
                 background_evaluation=True,
             )
             result.timing_s["read_log"] = read_s

@@ -337,9 +337,9 @@ def run(
     """Reconstruct the map of one run: the paper's steps, in order.
 
     ``ground_truth``: the log's ground truth (`proprioslam.evaluation.ground_truth`) when the
-    caller has read it already, or a function returning it (called when the evaluation
-    starts: the caller may still be reading it); None reads it from the log if the map is
-    evaluated.
+    caller has read it already, or a function that reads it (with ``background_evaluation``
+    called in a worker while the first stages run, else when the evaluation starts); None
+    reads it from the log if the map is evaluated.
     ``background_evaluation``: score the map in a worker process while the caller goes on
     (writing the outputs); `Result.wait_evaluation` (called by `report` and `write_outputs`)
     collects it.
@@ -351,6 +351,11 @@ def run(
             run_ = read_run(log, allow_truncated=allow_truncated)
         else:  # an in-memory run (a `Run`, or any object with its fields, as in tests)
             run_ = log
+    truth_job = None
+    if evaluate and background_evaluation and callable(ground_truth):
+        # read on the second core while the motion model and the stable poses are computed
+        # here: the evaluation needs it only later
+        truth_job = Background(ground_truth)
     with _stage(timing, "motion_model", progress):
         motion = estimate_motion(run_, cfg.motion_model)
     with _stage(timing, "stable_poses", progress):
@@ -374,7 +379,9 @@ def run(
             node_cov = np.array([marg[k] for k in range(node_samples.size)])
             traj_opt = replace_trajectory(motion.poses, node_samples, node_opt)
     except BaseException:
-        raw_map.cancel()
+        for job in (raw_map, truth_job):
+            if job is not None:
+                job.cancel()
         raise
     with _stage(timing, "contacts", progress):
         contacts = detect_contacts(
@@ -411,7 +418,9 @@ def run(
         graph=graph,
         timing_s=timing,
     )
-    if evaluate and callable(ground_truth):
+    if truth_job is not None:
+        ground_truth = truth_job.result()
+    elif evaluate and callable(ground_truth):
         ground_truth = ground_truth()
     if evaluate and background_evaluation:
         # Everything but the optimised map's figures is scored on the second core while the
