@@ -241,11 +241,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args:  # as click's no_args_is_help: the help, on stderr, as a usage error
         parser.print_help(sys.stderr)
         return 2
+    interrupted = _Interrupt()
     try:
         options = vars(_parse(parser, args))
         del options["_parser"]
         _check_environment()
-        options.pop("_function")(**options)
+        with interrupted:
+            options.pop("_function")(**options)
     except _UsageError as error:
         print(error, file=sys.stderr)
         return 2
@@ -255,7 +257,47 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `proprioslam info LOG | head`: the reader left, nothing to say
         return 1
+    except Exception:
+        if interrupted.seen:  # e.g. an extension's import stopped by Ctrl-C (ImportError)
+            return 130
+        raise
     return 0
+
+
+class _Interrupt:
+    """While a command runs: remember a Ctrl-C, and keep quiet about clean-up errors after it.
+
+    Why: Ctrl-C raises KeyboardInterrupt wherever the command is, and some places turn it into
+    another error (an extension module whose import it stopped raises ImportError) or print
+    errors of finalisers it interrupted (llvmlite's). After a Ctrl-C the user asked to stop:
+    exit 130 and nothing more. Only in the main thread (signal handlers live there).
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._old_handler: object = None
+        self._old_hook = sys.unraisablehook
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.seen = True
+        sys.unraisablehook = lambda unraisable: None
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> _Interrupt:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old_handler = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._old_handler is not None:
+            signal.signal(signal.SIGINT, self._old_handler)
+        if not self.seen:
+            sys.unraisablehook = self._old_hook
 
 
 def _check_environment() -> None:

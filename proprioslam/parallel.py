@@ -105,6 +105,7 @@ class Background(Generic[T]):
         read_fd, write_fd = os.pipe()
         if inbox:
             in_read, in_write = os.pipe()
+        parent = os.getpid()
         pid = os.fork()
         if pid == 0:  # the child: compute, send, and end without running any cleanup
             os.close(read_fd)
@@ -116,7 +117,7 @@ class Background(Generic[T]):
             if inbox:
                 os.close(in_write)
                 kwargs = {**kwargs, "inbox": Inbox(in_read)}
-            _child(write_fd, fn, args, kwargs)
+            _child(write_fd, fn, args, kwargs, parent)
         os.close(write_fd)
         if inbox:
             os.close(in_read)
@@ -208,9 +209,25 @@ class Background(Generic[T]):
             self._error = value
 
 
-def _child(write_fd: int, fn: Callable, args: tuple, kwargs: dict) -> None:
+def _die_with(parent: int) -> None:
+    """End this worker when its parent ends (Linux: the parent-death signal), and leave
+    Ctrl-C to the parent: an interrupted `map` then leaves no worker behind."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent ended before the signal was set
+        os._exit(1)
+
+
+def _child(write_fd: int, fn: Callable, args: tuple, kwargs: dict, parent: int) -> None:
     """Body of a forked worker; never returns."""
     try:
+        _die_with(parent)
         # Fresh standard streams: a thread of the parent (a progress spinner) may have held the
         # old ones' locks at the fork, and it does not exist here to release them.
         sys.stdout = open(os.dup(1), "w", closefd=True)  # noqa: SIM115

@@ -182,3 +182,44 @@ def test_a_bad_workers_setting_is_one_line_from_the_cli(monkeypatch, capsys, tmp
         "error: PROPRIOSLAM_WORKERS must be a whole number, got 'two'"
     ]
     assert not (tmp_path / "m").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isfile(DEMO), reason="logs/demo.mcap not bundled")
+@pytest.mark.parametrize("delay_s", [0.3, 0.6, 0.9, 1.2, 1.5, 1.8])
+def test_ctrl_c_during_map_leaves_no_worker_no_output_and_no_traceback(tmp_path, delay_s):
+    """SIGINT to the whole process group (a terminal's Ctrl-C) at some point of the map: exit
+    130, nothing on stderr (not even from an import or a finaliser it stopped), every worker
+    gone, no output folder (not even a temporary one)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "m"
+    code = (
+        "import sys; from proprioslam.cli import console_main; "
+        f"sys.argv = ['proprioslam', 'map', {DEMO!r}, '--out', {str(out)!r}]; console_main()"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    time.sleep(delay_s)
+    try:
+        os.killpg(proc.pid, signal.SIGINT)
+    except ProcessLookupError:  # already done: a fast machine
+        pass
+    _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:  # it finished before the signal: nothing to check
+        pytest.skip("the map finished before the interrupt")
+    assert proc.returncode == 130
+    assert err.strip() == ""
+    time.sleep(0.5)
+    states = subprocess.run(
+        ["ps", "-o", "stat=", "-g", str(proc.pid)], capture_output=True, text=True
+    ).stdout.split()
+    # no process of the group is left running (an ended one may wait for init to reap it)
+    assert [s for s in states if not s.startswith("Z")] == []
+    assert list(tmp_path.iterdir()) == []
