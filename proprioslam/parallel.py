@@ -108,16 +108,19 @@ class Background(Generic[T]):
         parent = os.getpid()
         pid = os.fork()
         if pid == 0:  # the child: compute, send, and end without running any cleanup
-            os.close(read_fd)
-            for fd in _PARENT_FDS:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-            if inbox:
-                os.close(in_write)
-                kwargs = {**kwargs, "inbox": Inbox(in_read)}
-            _child(write_fd, fn, args, kwargs, parent)
+            try:
+                os.close(read_fd)
+                for fd in _PARENT_FDS:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+                if inbox:
+                    os.close(in_write)
+                    kwargs = {**kwargs, "inbox": Inbox(in_read)}
+                _child(write_fd, fn, args, kwargs, parent)
+            finally:
+                os._exit(1)  # never back into the caller's code
         os.close(write_fd)
         if inbox:
             os.close(in_read)
