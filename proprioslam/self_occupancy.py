@@ -10,7 +10,7 @@ per node, not a recomputation from joint angles (the paper's reason for keeping 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -28,7 +28,6 @@ __all__ = [
     "collect_self_occupancy",
     "fill_small_holes",
     "free_space",
-    "free_spaces",
     "nearest_node",
     "observation_samples",
     "place_self_occupancy",
@@ -667,22 +666,3 @@ def free_space(world_corners: np.ndarray, cfg: SelfOccupancyConfig | None = None
     if cfg.simplify_m > 0:
         union = shapely.simplify(union, cfg.simplify_m, preserve_topology=True)
     return union
-
-
-def free_spaces(
-    corner_sets: Sequence[np.ndarray], cfg: SelfOccupancyConfig | None = None
-) -> list[BaseGeometry]:
-    """`free_space` of several sets of world corners (the raw and the optimised map), the
-    first set on a second thread while the others are computed here.
-
-    Why: the two maps are independent and most of their time is GEOS, which releases the GIL,
-    so on two cores they overlap (20 m run, load ~1: 0.66 s wall instead of 0.96 s); each
-    result is exactly ``free_space(corners, cfg)``.
-    """
-    sets = list(corner_sets)
-    if _WORKERS < 2 or len(sets) < 2:
-        return [free_space(c, cfg) for c in sets]
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        first = pool.submit(free_space, sets[0], cfg)
-        rest = [free_space(c, cfg) for c in sets[1:]]
-        return [first.result(), *rest]

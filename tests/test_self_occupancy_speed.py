@@ -67,17 +67,3 @@ def test_pieces_give_each_result_and_raise_a_piece_error(workers, monkeypatch):
         failed = pieces.submit(boom)
         with pytest.raises(ValueError, match="bad piece"):
             failed.result()
-
-
-@pytest.mark.parametrize("workers", [1, 2])
-def test_free_spaces_equal_free_space_of_each_set(workers, monkeypatch):
-    monkeypatch.setattr(so, "_WORKERS", workers)
-    sets = [_sweep(s, 1200).reshape(30, 40, 4, 2) for s in (4, 5, 6)]
-    cfg = so.SelfOccupancyConfig()
-    together = so.free_spaces(sets, cfg)
-    assert len(together) == 3
-    for geom, corners in zip(together, sets, strict=True):
-        alone = so.free_space(corners, cfg)
-        assert geom.equals_exact(alone, 0.0)
-        assert shapely.get_coordinates(geom).tolist() == shapely.get_coordinates(alone).tolist()
-    assert so.free_spaces([], cfg) == []

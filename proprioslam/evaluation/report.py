@@ -42,15 +42,6 @@ def ground_truth_trajectory(result: Result, gt: GroundTruth | None) -> tuple | N
     return gt.t.copy(), relative(origin, gt_robot)
 
 
-def evaluate_into(result: Result, gt: GroundTruth | None = None) -> None:
-    """Attach what the log's ground truth gives to ``result``: the report figures
-    (`result.evaluation`) and the true trajectory (`result.trajectory_ground_truth`).
-
-    ``gt``: the log's ground truth when the caller has read it already (it is read otherwise).
-    """
-    result.evaluation, result.trajectory_ground_truth = evaluation_of(result, gt)
-
-
 def evaluation_of(
     result: Result,
     gt: GroundTruth | None = None,
