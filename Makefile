@@ -6,9 +6,12 @@ STAMP := $(VENV)/.installed
 DEMO_LOG ?= logs/demo.mcap
 DEMO_OUT ?= out/demo
 
-.PHONY: install test lint format demo bench clean
+.PHONY: install kernels test lint format demo bench clean
 
-$(STAMP): pyproject.toml
+KERNELS := $(wildcard proprioslam/kernels/*.pyx)
+
+# The compiled kernels are built by the editable install; a changed .pyx reinstalls.
+$(STAMP): pyproject.toml setup.py $(KERNELS)
 	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found; install Python 3.11 (e.g. pyenv install 3.11) and retry" >&2; exit 1; }
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -16,6 +19,10 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 install: $(STAMP)
+
+# Rebuild the compiled kernels in place (a second worktree, or after editing a .pyx).
+kernels: $(STAMP)
+	$(BIN)/python setup.py -q build_ext --inplace
 
 lint: $(STAMP)
 	$(BIN)/ruff check proprioslam sim tests bench
@@ -38,4 +45,4 @@ bench: $(STAMP)
 	$(BIN)/python bench/map_speed.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .ruff_cache build proprioslam/kernels/*.c proprioslam/kernels/*.so

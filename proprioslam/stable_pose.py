@@ -22,7 +22,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from proprioslam.kernels import stable_pose as _kernels
 
 from proprioslam.contour import ContourConfig, ContourError, Contours, extract_contours
 
@@ -89,36 +89,13 @@ def window_variance(q: np.ndarray, window: int) -> np.ndarray:
     """Centred sliding-window variance of every joint, ``(N, J)``; windows clip at the ends.
 
     Running sums of q and q^2 (sequential, as ``np.cumsum``), differenced over each window;
-    compiled (`_window_variance_kernel`): on a 20 m log the numpy version was a fifth of the
+    compiled (`kernels/stable_pose.pyx`): on a 20 m log the numpy version was a fifth of the
     stage. tests/test_stable_pose_variance.py holds it to the numpy formula bit for bit.
     """
     q = np.ascontiguousarray(q, dtype=float)
     if q.ndim != 2:
         raise ValueError(f"window_variance needs (N, J) joint angles, got {q.shape}")
-    return _window_variance_kernel(q, int(window))
-
-
-@njit(cache=True)
-def _window_variance_kernel(q, window):  # pragma: no cover - compiled
-    n, n_j = q.shape
-    out = np.empty((n, n_j))
-    c1 = np.empty(n + 1)
-    c2 = np.empty(n + 1)
-    for j in range(n_j):
-        c1[0] = 0.0
-        c2[0] = 0.0
-        for i in range(n):  # np.cumsum: the first sum is the first value itself
-            x = q[i, j]
-            c1[i + 1] = x if i == 0 else c1[i] + x
-            c2[i + 1] = x * x if i == 0 else c2[i] + x * x
-        for i in range(n):
-            lo = min(max(i - window // 2, 0), n)
-            hi = min(max(lo + window, 0), n)
-            cnt = float(hi - lo)
-            mean = (c1[hi] - c1[lo]) / cnt
-            v = (c2[hi] - c2[lo]) / cnt - mean * mean
-            out[i, j] = v if (v >= 0.0 or v != v) else 0.0  # np.maximum(v, 0.0)
-    return out
+    return _kernels.window_variance(q, int(window))
 
 
 def detect_rest_states(run, cfg: StablePoseConfig | None = None) -> list[RestState]:
