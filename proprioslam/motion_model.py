@@ -20,81 +20,27 @@ grows with the hand-overs (distance) and with how few anchors carried them. The 
 runs on demand (checkpoints every ``checkpoint_every`` samples; calls in time order cost one
 pass over the log in all).
 
-Speed. Both per-sample loops (the trace and the covariance step) are compiled with numba
-(cached on disk after the first run): a 20 m log of 15k samples takes ~0.5 s instead of ~10 s
-in plain Python. `tests/test_motion_model_golden.py` holds them to the numbers of the original
-pure-Python implementation.
+Speed. Both per-sample loops (the trace and the covariance step) live in
+``kernels/motion_model.pyx``, compiled ahead of time with Cython (no just-in-time compiler to
+import or set up in a short `proprioslam map` process); in plain Python a 20 m log of 15k
+samples would take ~10 s. `tests/test_motion_model_golden.py` and
+`tests/test_motion_model_bitwise.py` hold them to the numbers of the earlier implementations.
 """
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import math
-import sys
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from proprioslam.anchors import detect_reference_points, window_variance
+from proprioslam.kernels import motion_model as _kernels
 from proprioslam.robot import RobotModel, relative
 
 __all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion", "slip_sigma"]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
-
-
-def _load_scipy_blas_lapack() -> list[str]:
-    """Load scipy's ``cython_blas`` and ``cython_lapack`` extension modules by file, without
-    running the ``scipy.linalg`` package; returns the names loaded.
-
-    Why: in a fresh process numba's first compile or cache load checks for BLAS by importing
-    ``scipy.linalg.cython_blas``, and the LAPACK behind ``np.linalg.inv`` in `_propagate`
-    imports ``scipy.linalg.cython_lapack``. Either import runs ``scipy.linalg/__init__``,
-    whose array-API layer touches every lazy numpy submodule (``numpy.testing``,
-    ``numpy.f2py``, ...): ~0.25 s of every `proprioslam map` (a fifth of its imports), for two
-    C modules of function pointers. Loaded here they are the same modules numba would get
-    (``sys.modules`` holds them under their own names), so nothing computed changes. Nothing
-    is done when ``scipy.linalg`` is already imported or the files are not where scipy keeps
-    them (numba then imports scipy.linalg as usual). One difference remains: after a later
-    ``import scipy.linalg``, ``scipy.linalg.cython_blas`` is reached by ``from scipy.linalg
-    import cython_blas`` (or ``sys.modules``), not as an attribute of the package.
-    """
-    if "scipy.linalg" in sys.modules:
-        return []
-    loaded = []
-    try:
-        spec = importlib.util.find_spec("scipy")  # finds the package without importing it
-        if spec is None or not spec.submodule_search_locations:
-            return []
-        folder = Path(next(iter(spec.submodule_search_locations))) / "linalg"
-        for name in ("cython_blas", "cython_lapack"):  # lapack's init imports blas
-            full = f"scipy.linalg.{name}"
-            if full in sys.modules:
-                continue
-            files = [folder / (name + suf) for suf in importlib.machinery.EXTENSION_SUFFIXES]
-            path = next((f for f in files if f.is_file()), None)
-            if path is None:
-                return loaded
-            loader = importlib.machinery.ExtensionFileLoader(full, str(path))
-            mod = importlib.util.module_from_spec(
-                importlib.util.spec_from_file_location(full, path, loader=loader)
-            )
-            sys.modules[full] = mod
-            try:
-                loader.exec_module(mod)
-            except BaseException:
-                del sys.modules[full]
-                raise
-            loaded.append(full)
-    except (ImportError, OSError, ValueError):
-        pass  # numba imports scipy.linalg itself, as without this
-    return loaded
-
-
-_load_scipy_blas_lapack()
 
 
 @dataclass(frozen=True)
@@ -343,7 +289,7 @@ def _trace(
     point is established at once. An established point that disagrees with the fit of the
     others by more than ``slip_reject_m`` (three or more in the fit) has slipped: it leaves
     the fit and becomes tentative again, re-averaged from where it now is. The loop itself is
-    compiled (`_trace_kernel`).
+    compiled (`trace` in ``kernels/motion_model.pyx``).
     """
     n, nj = active.shape
     active = np.ascontiguousarray(active, dtype=np.bool_)
@@ -359,7 +305,7 @@ def _trace(
     ev_on = np.zeros(n_events, dtype=np.int64)
     ev_off = np.full(n_events, n - 1, dtype=np.int64)
     ev_xy = np.zeros((n_events, 2))
-    _trace_kernel(
+    _kernels.trace(
         np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
         out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
         out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
@@ -370,134 +316,6 @@ def _trace(
         for j, a, b, xy in zip(ev_joint, ev_on, ev_off, ev_xy, strict=True)
     ]
     return out
-
-
-@njit(cache=True)
-def _trace_kernel(
-    body, active, max_average, slip_reject, poses, gap, single, n_anchors, fit_rms, fit_set,
-    update_count, established_all, reanchored, ev_joint, ev_on, ev_off, ev_xy,
-):  # fmt: skip
-    """`_trace`'s loop over samples: fills the output arrays and the activation events."""
-    n, nj = active.shape
-    world = np.full((nj, 2), np.nan)
-    count = np.zeros(nj, dtype=np.int64)
-    established = np.zeros(nj, dtype=np.bool_)
-    prev = np.zeros(nj, dtype=np.bool_)
-    est = np.zeros(nj, dtype=np.bool_)
-    tent = np.zeros(nj, dtype=np.bool_)
-    open_ev = np.full(nj, -1, dtype=np.int64)
-    n_ev = 0
-    for i in range(n):
-        any_tent = False
-        est_dropped = False
-        n_est = 0
-        for j in range(nj):
-            a = active[i, j]
-            est[j] = established[j] and a
-            tent[j] = (not established[j]) and prev[j] and a
-            any_tent = any_tent or tent[j]
-            est_dropped = est_dropped or (established[j] and prev[j] and not a)
-            n_est += est[j]
-        if any_tent and (est_dropped or n_est < 2):  # promote: frozen from now on
-            for j in range(nj):
-                if tent[j]:
-                    est[j] = True
-                    established[j] = True
-                    count[j] = 0
-                    tent[j] = False
-        k = 0
-        for j in range(nj):
-            fit_set[i, j] = est[j]
-            k += est[j]
-        n_anchors[i] = k
-        if i == 0:
-            px, py, th = 0.0, 0.0, 0.0
-        elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
-            while True:
-                bx = by = wx = wy = 0.0
-                for j in range(nj):
-                    if est[j]:
-                        bx += body[i, j, 0]
-                        by += body[i, j, 1]
-                        wx += world[j, 0]
-                        wy += world[j, 1]
-                bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
-                sn = cs = 0.0
-                for j in range(nj):
-                    if est[j]:
-                        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
-                        vx, vy = world[j, 0] - wx, world[j, 1] - wy
-                        sn += ux * vy - uy * vx
-                        cs += ux * vx + uy * vy
-                th = math.atan2(sn, cs)
-                c, s = math.cos(th), math.sin(th)
-                px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
-                r2 = 0.0
-                worst, worst_e2 = -1, 0.0
-                for j in range(nj):
-                    if est[j]:
-                        ex = c * body[i, j, 0] - s * body[i, j, 1] + px - world[j, 0]
-                        ey = s * body[i, j, 0] + c * body[i, j, 1] + py - world[j, 1]
-                        e2 = ex * ex + ey * ey
-                        r2 += e2
-                        if e2 > worst_e2:
-                            worst, worst_e2 = j, e2
-                if k < 3 or not worst_e2 > slip_reject * slip_reject:
-                    break
-                # the worst point slipped: out of the fit, anchored again from the next sample
-                est[worst] = False
-                established[worst] = False
-                count[worst] = 0
-                fit_set[i, worst] = False
-                k -= 1
-                n_anchors[i] = k
-                reanchored[i] += 1
-            fit_rms[i] = math.sqrt(r2 / k)
-        elif k == 1:  # hold the heading, fit the translation to the one anchor
-            th = poses[i - 1, 2]
-            c, s = math.cos(th), math.sin(th)
-            for j in range(nj):
-                if est[j]:
-                    px = world[j, 0] - (c * body[i, j, 0] - s * body[i, j, 1])
-                    py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
-            single[i] = True
-        else:  # a gap: hold the pose
-            px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
-            gap[i] = True
-        th = (th + math.pi) % (2.0 * math.pi) - math.pi
-        poses[i, 0], poses[i, 1], poses[i, 2] = px, py, th
-        c, s = math.cos(th), math.sin(th)
-        for j in range(nj):
-            a = active[i, j]
-            if prev[j] and not a:  # dropped
-                e = open_ev[j]
-                ev_off[e] = i - 1
-                ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
-                open_ev[j] = -1
-                world[j, 0] = world[j, 1] = np.nan
-                established[j] = False
-                count[j] = 0
-            fresh = a and not prev[j]
-            if fresh:
-                world[j, 0] = world[j, 1] = 0.0
-                established[j] = k == 0  # nothing to average against: use it at once
-                ev_joint[n_ev], ev_on[n_ev] = j, i
-                open_ev[j] = n_ev
-                n_ev += 1
-            if fresh or (tent[j] and count[j] < max_average):  # running mean of pose_i * body_i
-                count[j] += 1
-                cj = count[j]
-                gx = c * body[i, j, 0] - s * body[i, j, 1] + px
-                gy = s * body[i, j, 0] + c * body[i, j, 1] + py
-                world[j, 0] += (gx - world[j, 0]) / cj
-                world[j, 1] += (gy - world[j, 1]) / cj
-                update_count[i, j] = cj
-            established_all[i, j] = established[j] and a
-            prev[j] = a
-    for j in range(nj):
-        e = open_ev[j]
-        if e >= 0:
-            ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
 
 
 def _count_runs(flags: np.ndarray) -> int:
@@ -547,9 +365,10 @@ class _Propagator:
 
     The state covariance has a fixed layout: pose error (3), a clone of an earlier pose error
     (3, used by odometry), then 2 entries per joint; rows of joints that are not active
-    reference points are zero. Each step is compiled (`_propagate`) and touches only the rows
-    that change (the pose and the reference points being averaged), so a step costs
-    microseconds; checkpoints every ``checkpoint_every`` samples let any span restart nearby.
+    reference points are zero. Each step is compiled (`propagate` in
+    ``kernels/motion_model.pyx``) and touches only the rows that change (the pose and the
+    reference points being averaged), so a step costs microseconds; checkpoints every
+    ``checkpoint_every`` samples let any span restart nearby.
     """
 
     def __init__(self, t, trace: _Trace, body, sigma: float, cfg: MotionModelConfig) -> None:
@@ -596,7 +415,7 @@ class _Propagator:
         every = self.cfg.checkpoint_every
         while i < target:
             stop = min(target, (i // every + 1) * every)
-            _propagate(
+            _kernels.propagate(
                 cov, i, stop, self.t, self.poses, self.body, self.active, self.fit_set,
                 self.update_count, self.skippable, self.noise, self.n_warmup, self.middle,
             )  # fmt: skip
@@ -629,227 +448,3 @@ class _Propagator:
         self._cursor = (i1, cov)  # the clone rows are ignored by later calls
         idx = np.r_[3:6, 0:3]
         return cov[np.ix_(idx, idx)]
-
-
-@njit(cache=True)
-def _propagate(
-    cov, i, target, t, poses, body, active, fit_set, update_count, skippable, noise, n_warmup,
-    middle,
-):  # fmt: skip
-    """Propagate ``cov`` in place from sample ``i`` to ``target`` (pose rows valid there).
-
-    ``noise`` = slip^2 (m^2 per m), single-anchor heading (rad^2/s), gap (m^2/s, rad^2/s) and
-    joint-angle variances. A step maps the old state x to ``M x + L dq`` on the changed rows C
-    (pose, averaged reference points) with dq the white joint noise; rows outside C are kept.
-    """
-    nj = active.shape[1]
-    dim = cov.shape[0]
-    slip2, single2, gap_m2, gap_rad2, sigma2 = noise[0], noise[1], noise[2], noise[3], noise[4]
-    m_rows = np.zeros((3 + 2 * nj, dim))  # M over all columns (only the support is non-zero)
-    l_rows = np.zeros((3 + 2 * nj, nj))
-    rows = np.zeros(3 + 2 * nj, dtype=np.int64)  # global state index of each changed row
-    supp = np.zeros(dim, dtype=np.int64)
-    g = np.zeros((2, nj))
-    fit = np.zeros(nj, dtype=np.int64)
-    vx = np.zeros(nj)
-    vy = np.zeros(nj)
-    n_used = m_rows.shape[0]  # rows of m_rows / l_rows written by the last step
-    mp_buf = np.zeros((3 + 2 * nj, dim))  # MP and the C x C block, reused by every step
-    block_buf = np.zeros((3 + 2 * nj, 3 + 2 * nj))
-    while i < target:
-        i += 1
-        dist = math.hypot(poses[i, 0] - poses[i - 1, 0], poses[i, 1] - poses[i - 1, 1])
-        slip = slip2 * dist if (slip2 > 0.0 and dist > 0.0) else 0.0
-        if skippable[i] and i != target:
-            for j in range(nj):
-                r = 6 + 2 * j
-                if active[i, j]:
-                    cov[r, r] += slip
-                    cov[r + 1, r + 1] += slip
-                elif active[i - 1, j]:
-                    cov[r : r + 2, :] = 0.0
-                    cov[:, r : r + 2] = 0.0
-            continue
-        # process noise on the old state, before the map
-        k = 0
-        for j in range(nj):
-            if active[i, j] and active[i - 1, j]:
-                r = 6 + 2 * j
-                cov[r, r] += slip
-                cov[r + 1, r + 1] += slip
-            if fit_set[i, j]:
-                fit[k] = j
-                k += 1
-        dt = t[i] - t[i - 1]
-        if k == 1:
-            cov[2, 2] += single2 * dt
-        elif k == 0 and i > n_warmup:  # before the first anchor the pose IS the origin
-            cov[0, 0] += gap_m2 * dt
-            cov[1, 1] += gap_m2 * dt
-            cov[2, 2] += gap_rad2 * dt
-        th = poses[i, 2]
-        c, s = math.cos(th), math.sin(th)
-        n_c = 3
-        m_rows[:n_used, :] = 0.0  # only the rows the last step wrote are not zero
-        l_rows[:n_used, :] = 0.0
-        for a in range(3):
-            rows[a] = a
-        n_s = 0
-        # pose rows: v_j = d(world position of joint j)/d(theta) = R S p_j
-        if k >= 2:
-            h00 = float(k)
-            h02 = h12 = h22 = 0.0
-            for f in range(k):
-                j = fit[f]
-                vx[f] = -s * body[i, j, 0] - c * body[i, j, 1]
-                vy[f] = c * body[i, j, 0] - s * body[i, j, 1]
-                h02 += vx[f]
-                h12 += vy[f]
-                h22 += vx[f] * vx[f] + vy[f] * vy[f]
-            hinv = np.linalg.inv(np.array([[h00, 0.0, h02], [0.0, h00, h12], [h02, h12, h22]]))
-            for f in range(k):
-                j = fit[f]
-                r = 6 + 2 * j
-                supp[n_s], supp[n_s + 1] = r, r + 1
-                n_s += 2
-                _rotated_jacobian(body, i, j, middle, c, s, g)
-                for a in range(3):
-                    a0 = hinv[a, 0] + hinv[a, 2] * vx[f]
-                    a1 = hinv[a, 1] + hinv[a, 2] * vy[f]
-                    m_rows[a, r] = a0
-                    m_rows[a, r + 1] = a1
-                    for q in range(nj):
-                        l_rows[a, q] -= a0 * g[0, q] + a1 * g[1, q]
-        elif k == 1:
-            j = fit[0]
-            r = 6 + 2 * j
-            v0x = -s * body[i, j, 0] - c * body[i, j, 1]
-            v0y = c * body[i, j, 0] - s * body[i, j, 1]
-            m_rows[2, 2] = 1.0
-            m_rows[0, r] = 1.0
-            m_rows[1, r + 1] = 1.0
-            m_rows[0, 2] = -v0x
-            m_rows[1, 2] = -v0y
-            supp[0], supp[1], supp[2] = 2, r, r + 1
-            n_s = 3
-            _rotated_jacobian(body, i, j, middle, c, s, g)
-            for q in range(nj):
-                l_rows[0, q] = -g[0, q]
-                l_rows[1, q] = -g[1, q]
-        else:
-            for a in range(3):
-                m_rows[a, a] = 1.0
-                supp[a] = a
-            n_s = 3
-        # running mean of pose_i * body_i: the c-th sample enters with weight 1/c
-        for j in range(nj):
-            cnt = update_count[i, j]
-            if cnt == 0:
-                continue
-            r = 6 + 2 * j
-            wf = 1.0 / cnt
-            ux = -s * body[i, j, 0] - c * body[i, j, 1]
-            uy = c * body[i, j, 0] - s * body[i, j, 1]
-            _rotated_jacobian(body, i, j, middle, c, s, g)
-            for d in range(2):
-                u = ux if d == 0 else uy
-                rows[n_c + d] = r + d
-                for col in range(n_s):
-                    q = supp[col]
-                    m_rows[n_c + d, q] = (m_rows[d, q] + u * m_rows[2, q]) * wf
-                for q in range(nj):
-                    l_rows[n_c + d, q] = (l_rows[d, q] + u * l_rows[2, q] + g[d, q]) * wf
-            if active[i - 1, j]:
-                m_rows[n_c, r] += (cnt - 1.0) * wf
-                m_rows[n_c + 1, r + 1] += (cnt - 1.0) * wf
-                supp[n_s], supp[n_s + 1] = r, r + 1
-                n_s += 2
-            n_c += 2
-        n_used = n_c
-        # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
-        mp = mp_buf[:n_c]
-        mp[:, :] = 0.0
-        for a in range(n_c):
-            for col in range(n_s):
-                q = supp[col]
-                w = m_rows[a, q]
-                if w != 0.0:
-                    for x in range(dim):  # element loop: `mp[a] += w * cov[q]` allocated
-                        mp[a, x] += w * cov[q, x]  # a temporary row per term
-        block = block_buf[:n_c, :n_c]  # every entry is written below
-        # Entry (a, b): the sum over the support of mp[a, q] m_rows[b, q], plus sigma^2 times
-        # the sum over joints of l_rows[a, q] l_rows[b, q], each in that order from 0. Four
-        # entries of a row are summed side by side: the same additions in the same order,
-        # four independent chains the processor overlaps instead of one dependent chain.
-        for a in range(n_c):
-            b = a
-            while b + 4 <= n_c:
-                s0 = s1 = s2 = s3 = 0.0
-                for col in range(n_s):
-                    q = supp[col]
-                    v = mp[a, q]
-                    s0 += v * m_rows[b, q]
-                    s1 += v * m_rows[b + 1, q]
-                    s2 += v * m_rows[b + 2, q]
-                    s3 += v * m_rows[b + 3, q]
-                z0 = z1 = z2 = z3 = 0.0
-                for q in range(nj):
-                    v = l_rows[a, q]
-                    z0 += v * l_rows[b, q]
-                    z1 += v * l_rows[b + 1, q]
-                    z2 += v * l_rows[b + 2, q]
-                    z3 += v * l_rows[b + 3, q]
-                s0 += sigma2 * z0
-                s1 += sigma2 * z1
-                s2 += sigma2 * z2
-                s3 += sigma2 * z3
-                block[a, b], block[b, a] = s0, s0
-                block[a, b + 1], block[b + 1, a] = s1, s1
-                block[a, b + 2], block[b + 2, a] = s2, s2
-                block[a, b + 3], block[b + 3, a] = s3, s3
-                b += 4
-            while b < n_c:
-                acc = 0.0
-                for col in range(n_s):
-                    q = supp[col]
-                    acc += mp[a, q] * m_rows[b, q]
-                nz = 0.0
-                for q in range(nj):
-                    nz += l_rows[a, q] * l_rows[b, q]
-                acc += sigma2 * nz
-                block[a, b] = acc
-                block[b, a] = acc
-                b += 1
-        for a in range(n_c):  # row and column of each changed state entry
-            r = rows[a]
-            for x in range(dim):
-                v = mp[a, x]
-                cov[r, x] = v
-                cov[x, r] = v
-        for a in range(n_c):
-            for b in range(n_c):
-                cov[rows[a], rows[b]] = block[a, b]
-        for j in range(nj):  # dropped reference points leave the state
-            if active[i - 1, j] and not active[i, j]:
-                r = 6 + 2 * j
-                cov[r : r + 2, :] = 0.0
-                cov[:, r : r + 2] = 0.0
-
-
-@njit(cache=True)
-def _rotated_jacobian(body, i, j, middle, c, s, out):
-    """``out`` = R(theta) @ joint_position_jacobian(body[i], [j], middle)[0], ``(2, J)``."""
-    nj = body.shape[1]
-    for q in range(nj):
-        if j < q < middle:
-            sign = 1.0
-        elif middle <= q < j:
-            sign = -1.0
-        else:
-            out[0, q] = out[1, q] = 0.0
-            continue
-        dx = sign * (body[i, j, 0] - body[i, q, 0])
-        dy = sign * (body[i, j, 1] - body[i, q, 1])
-        # S d = (-dy, dx), then rotate by theta
-        out[0, q] = c * -dy - s * dx
-        out[1, q] = s * -dy + c * dx

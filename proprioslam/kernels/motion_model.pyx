@@ -1,0 +1,558 @@
+# cython: language_level=3
+"""Per-sample loops of the self-posture motion model (proprioslam/motion_model.py).
+
+`trace`: the poses from established anchors and the world positions of new reference points
+(`_trace` documents the rule). `propagate`: the first-order covariance step (`_Propagator`
+documents the state). `inv3`: the 3x3 inverse the pose fit's covariance needs, with the
+operations of LAPACK's dgetrf + dgetri in the order OpenBLAS performs them for n = 3 (the
+inverse the numba kernels called), so the numbers are those of the earlier implementation.
+Bool arrays are read and written as bytes (numpy's bool is one byte, 0 or 1).
+"""
+
+from libc.math cimport atan2, cos, fabs, fmod, hypot, sin, sqrt, copysign, NAN
+from libc.stdint cimport int64_t
+
+import numpy as np
+
+cdef double PI = 3.141592653589793
+
+
+cdef inline double _pymod(double x, double y) noexcept nogil:
+    """``x % y`` for floats as Python computes it (the sign of ``y``); ``y`` is not zero."""
+    cdef double m = fmod(x, y)
+    if m != 0.0 or m != m:
+        if (y < 0.0) != (m < 0.0):
+            m += y
+    else:
+        m = copysign(0.0, y)
+    return m
+
+
+cdef inline int _inv3(double* a) noexcept nogil:
+    """Invert the column-major 3x3 ``a`` in place; returns LAPACK's info (> 0: singular).
+
+    dgetrf (OpenBLAS getf2: pivot = first largest magnitude, rows scaled by the pivot's
+    reciprocal, the updates as its gemv/dot kernels sum them, from 0.0, unfused), then dgetri
+    (OpenBLAS trti2 on U, then LAPACK's unblocked column solve and column interchanges).
+    Pivots below the smallest normal double are not modelled (the callers' matrices have a
+    leading entry >= 2).
+    """
+    cdef int ipiv0, ipiv1, p, j, r
+    cdef double t, piv, x0, x1, w1, w2
+    # getf2, column 0
+    p = 0
+    if fabs(a[1]) > fabs(a[p]):
+        p = 1
+    if fabs(a[2]) > fabs(a[p]):
+        p = 2
+    ipiv0 = p
+    if a[p] == 0.0:
+        return 1
+    piv = 1.0 / a[p]
+    if p != 0:
+        t = a[0]
+        a[0] = a[p]
+        a[p] = t
+    a[1] = piv * a[1]
+    a[2] = piv * a[2]
+    # column 1
+    if ipiv0 != 0:
+        t = a[3]
+        a[3] = a[3 + ipiv0]
+        a[3 + ipiv0] = t
+    a[4] = a[4] + -1.0 * (0.0 + a[1] * a[3])
+    a[5] = a[5] + -1.0 * (0.0 + a[2] * a[3])
+    p = 2 if fabs(a[5]) > fabs(a[4]) else 1
+    ipiv1 = p
+    if a[3 + p] == 0.0:
+        return 2
+    piv = 1.0 / a[3 + p]
+    if p != 1:
+        t = a[1]
+        a[1] = a[2]
+        a[2] = t
+        t = a[4]
+        a[4] = a[5]
+        a[5] = t
+    a[5] = piv * a[5]
+    # column 2
+    if ipiv0 != 0:
+        t = a[6]
+        a[6] = a[6 + ipiv0]
+        a[6 + ipiv0] = t
+    if ipiv1 != 1:
+        t = a[7]
+        a[7] = a[8]
+        a[8] = t
+    a[7] = a[7] - ((0.0 + a[1] * a[6]) + 0.0)
+    a[8] = a[8] + -1.0 * ((0.0 + a[2] * a[6]) + a[5] * a[7])
+    if a[8] == 0.0:
+        return 3
+    # trti2: inverse of the upper triangle U, column by column
+    a[0] = 1.0 / a[0]
+    a[4] = 1.0 / a[4]
+    a[3] = a[3] * a[0]
+    a[3] = (-a[4]) * a[3]
+    a[8] = 1.0 / a[8]
+    x0 = a[6] * a[0]
+    x0 = x0 + a[7] * a[3]
+    x1 = a[7] * a[4]
+    a[6] = (-a[8]) * x0
+    a[7] = (-a[8]) * x1
+    # dgetri: solve inv(A) L = inv(U), last column first
+    w2 = a[5]
+    a[5] = 0.0
+    for r in range(3):
+        a[3 + r] = a[3 + r] + -1.0 * (0.0 + a[6 + r] * w2)
+    w1 = a[1]
+    w2 = a[2]
+    a[1] = 0.0
+    a[2] = 0.0
+    for r in range(3):
+        a[r] = a[r] + -1.0 * ((0.0 + a[3 + r] * w1) + a[6 + r] * w2)
+    # column interchanges, last pivot first
+    for j in range(1, -1, -1):
+        p = ipiv1 if j == 1 else ipiv0
+        if p != j:
+            for r in range(3):
+                t = a[3 * j + r]
+                a[3 * j + r] = a[3 * p + r]
+                a[3 * p + r] = t
+    return 0
+
+
+cdef int _inverse_or_raise(double* h, double* out) except -1:
+    """``out`` (row-major) = inverse of the row-major 3x3 ``h``; raises as np.linalg.inv."""
+    cdef double a[9]
+    cdef int r, c
+    for r in range(9):
+        if not (fabs(h[r]) <= 1.7976931348623157e308):  # not finite (nan compares false)
+            raise np.linalg.LinAlgError("Array must not contain infs or NaNs.")
+    for r in range(3):
+        for c in range(3):
+            a[r + 3 * c] = h[3 * r + c]
+    if _inv3(a) != 0:
+        raise np.linalg.LinAlgError("Matrix is singular to machine precision.")
+    for r in range(3):
+        for c in range(3):
+            out[3 * r + c] = a[r + 3 * c]
+    return 0
+
+
+def inv3(const double[:, ::1] h):
+    """Inverse of a 3x3 matrix with the arithmetic `propagate` uses (see `_inv3`)."""
+    if h.shape[0] != 3 or h.shape[1] != 3:
+        raise ValueError(f"inv3 needs a 3x3 matrix, got {h.shape[0]}x{h.shape[1]}")
+    cdef double hh[9]
+    cdef int r, c
+    for r in range(3):
+        for c in range(3):
+            hh[3 * r + c] = h[r, c]
+    out_arr = np.empty((3, 3))
+    cdef double[:, ::1] out = out_arr
+    _inverse_or_raise(hh, &out[0, 0])
+    return out_arr
+
+
+def trace(
+    const double[:, :, ::1] body, const unsigned char[:, ::1] active, Py_ssize_t max_average,
+    double slip_reject, double[:, ::1] poses, unsigned char[::1] gap, unsigned char[::1] single,
+    int64_t[::1] n_anchors, double[::1] fit_rms, unsigned char[:, ::1] fit_set,
+    int64_t[:, ::1] update_count, unsigned char[:, ::1] established_all,
+    int64_t[::1] reanchored, int64_t[::1] ev_joint, int64_t[::1] ev_on, int64_t[::1] ev_off,
+    double[:, ::1] ev_xy,
+):
+    """`_trace`'s loop over samples: fills the output arrays and the activation events."""
+    cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
+    cdef double[:, ::1] world = np.full((nj, 2), np.nan)
+    cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
+    cdef unsigned char[::1] established = np.zeros(nj, dtype=np.uint8)
+    cdef unsigned char[::1] prev = np.zeros(nj, dtype=np.uint8)
+    cdef unsigned char[::1] est = np.zeros(nj, dtype=np.uint8)
+    cdef unsigned char[::1] tent = np.zeros(nj, dtype=np.uint8)
+    cdef int64_t[::1] open_ev = np.full(nj, -1, dtype=np.int64)
+    cdef Py_ssize_t n_ev = 0, i, j, worst, e
+    cdef int64_t k, n_est, cj
+    cdef bint a, any_tent, est_dropped, fresh
+    cdef double px = 0.0, py = 0.0, th = 0.0, c, s, bx, by, wx, wy, sn, cs
+    cdef double ux, uy, vx, vy, r2, worst_e2, ex, ey, e2, gx, gy
+    cdef double reject2 = slip_reject * slip_reject
+    for i in range(n):
+        any_tent = False
+        est_dropped = False
+        n_est = 0
+        for j in range(nj):
+            a = active[i, j] != 0
+            est[j] = established[j] and a
+            tent[j] = (not established[j]) and prev[j] and a
+            any_tent = any_tent or tent[j]
+            est_dropped = est_dropped or (established[j] and prev[j] and not a)
+            n_est += est[j]
+        if any_tent and (est_dropped or n_est < 2):  # promote: frozen from now on
+            for j in range(nj):
+                if tent[j]:
+                    est[j] = True
+                    established[j] = True
+                    count[j] = 0
+                    tent[j] = False
+        k = 0
+        for j in range(nj):
+            fit_set[i, j] = est[j]
+            k += est[j]
+        n_anchors[i] = k
+        if i == 0:
+            px, py, th = 0.0, 0.0, 0.0
+        elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
+            while True:
+                bx = by = wx = wy = 0.0
+                for j in range(nj):
+                    if est[j]:
+                        bx += body[i, j, 0]
+                        by += body[i, j, 1]
+                        wx += world[j, 0]
+                        wy += world[j, 1]
+                bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
+                sn = cs = 0.0
+                for j in range(nj):
+                    if est[j]:
+                        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
+                        vx, vy = world[j, 0] - wx, world[j, 1] - wy
+                        sn += ux * vy - uy * vx
+                        cs += ux * vx + uy * vy
+                th = atan2(sn, cs)
+                c, s = cos(th), sin(th)
+                px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
+                r2 = 0.0
+                worst, worst_e2 = -1, 0.0
+                for j in range(nj):
+                    if est[j]:
+                        ex = c * body[i, j, 0] - s * body[i, j, 1] + px - world[j, 0]
+                        ey = s * body[i, j, 0] + c * body[i, j, 1] + py - world[j, 1]
+                        e2 = ex * ex + ey * ey
+                        r2 += e2
+                        if e2 > worst_e2:
+                            worst, worst_e2 = j, e2
+                if k < 3 or not worst_e2 > reject2:
+                    break
+                # the worst point slipped: out of the fit, anchored again from the next sample
+                est[worst] = False
+                established[worst] = False
+                count[worst] = 0
+                fit_set[i, worst] = False
+                k -= 1
+                n_anchors[i] = k
+                reanchored[i] += 1
+            fit_rms[i] = sqrt(r2 / k)
+        elif k == 1:  # hold the heading, fit the translation to the one anchor
+            th = poses[i - 1, 2]
+            c, s = cos(th), sin(th)
+            for j in range(nj):
+                if est[j]:
+                    px = world[j, 0] - (c * body[i, j, 0] - s * body[i, j, 1])
+                    py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
+            single[i] = True
+        else:  # a gap: hold the pose
+            px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
+            gap[i] = True
+        th = _pymod(th + PI, 2.0 * PI) - PI
+        poses[i, 0], poses[i, 1], poses[i, 2] = px, py, th
+        c, s = cos(th), sin(th)
+        for j in range(nj):
+            a = active[i, j] != 0
+            if prev[j] and not a:  # dropped
+                e = open_ev[j]
+                ev_off[e] = i - 1
+                ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
+                open_ev[j] = -1
+                world[j, 0] = NAN
+                world[j, 1] = NAN
+                established[j] = False
+                count[j] = 0
+            fresh = a and not prev[j]
+            if fresh:
+                world[j, 0] = 0.0
+                world[j, 1] = 0.0
+                established[j] = k == 0  # nothing to average against: use it at once
+                ev_joint[n_ev], ev_on[n_ev] = j, i
+                open_ev[j] = n_ev
+                n_ev += 1
+            if fresh or (tent[j] and count[j] < max_average):  # running mean of pose_i * body_i
+                count[j] += 1
+                cj = count[j]
+                gx = c * body[i, j, 0] - s * body[i, j, 1] + px
+                gy = s * body[i, j, 0] + c * body[i, j, 1] + py
+                world[j, 0] += (gx - world[j, 0]) / cj
+                world[j, 1] += (gy - world[j, 1]) / cj
+                update_count[i, j] = cj
+            established_all[i, j] = established[j] and a
+            prev[j] = a
+    for j in range(nj):
+        e = open_ev[j]
+        if e >= 0:
+            ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
+
+
+cdef inline void _rotated_jacobian(
+    const double* bi, Py_ssize_t nj, Py_ssize_t j, Py_ssize_t middle, double c, double s,
+    double* g0, double* g1,
+) noexcept nogil:
+    """``[g0; g1]`` = R(theta) @ joint_position_jacobian(body_i, [j], middle)[0], ``(2, J)``;
+    ``bi`` is sample i's body-frame joint positions, ``(J, 2)`` row-major."""
+    cdef Py_ssize_t q
+    cdef double sign, dx, dy
+    for q in range(nj):
+        if j < q < middle:
+            sign = 1.0
+        elif middle <= q < j:
+            sign = -1.0
+        else:
+            g0[q] = 0.0
+            g1[q] = 0.0
+            continue
+        dx = sign * (bi[2 * j] - bi[2 * q])
+        dy = sign * (bi[2 * j + 1] - bi[2 * q + 1])
+        # S d = (-dy, dx), then rotate by theta
+        g0[q] = c * -dy - s * dx
+        g1[q] = s * -dy + c * dx
+
+
+def propagate(
+    double[:, ::1] cov, Py_ssize_t i, Py_ssize_t target, const double[::1] t,
+    const double[:, ::1] poses, const double[:, :, ::1] body,
+    const unsigned char[:, ::1] active, const unsigned char[:, ::1] fit_set,
+    const int64_t[:, ::1] update_count, const unsigned char[::1] skippable,
+    const double[::1] noise, Py_ssize_t n_warmup, Py_ssize_t middle,
+):
+    """Propagate ``cov`` in place from sample ``i`` to ``target`` (pose rows valid there).
+
+    ``noise`` = slip^2 (m^2 per m), single-anchor heading (rad^2/s), gap (m^2/s, rad^2/s) and
+    joint-angle variances. A step maps the old state x to ``M x + L dq`` on the changed rows C
+    (pose, averaged reference points) with dq the white joint noise; rows outside C are kept.
+    """
+    cdef Py_ssize_t nj = active.shape[1]
+    cdef Py_ssize_t dim = cov.shape[0]
+    cdef Py_ssize_t n_rows = 3 + 2 * nj
+    cdef double slip2 = noise[0], single2 = noise[1], gap_m2 = noise[2], gap_rad2 = noise[3]
+    cdef double sigma2 = noise[4]
+    # M over all columns (only the support is non-zero), L, and MP, reused by every step
+    cdef double[:, ::1] m_rows = np.zeros((n_rows, dim))
+    cdef double[:, ::1] l_rows = np.zeros((n_rows, nj))
+    cdef Py_ssize_t[::1] rows = np.zeros(n_rows, dtype=np.intp)  # state index of changed rows
+    cdef Py_ssize_t[::1] supp = np.zeros(dim, dtype=np.intp)
+    cdef double[:, ::1] g = np.zeros((2, nj))
+    cdef Py_ssize_t[::1] fit = np.zeros(max(nj, 1), dtype=np.intp)
+    cdef double[::1] vx = np.zeros(max(nj, 1))
+    cdef double[::1] vy = np.zeros(max(nj, 1))
+    cdef double[:, ::1] mp = np.zeros((n_rows, dim))
+    cdef double[:, ::1] block = np.zeros((n_rows, n_rows))
+    cdef Py_ssize_t n_used = n_rows  # rows of m_rows / l_rows written by the last step
+    cdef Py_ssize_t j, r, k, n_c, n_s, f, aa, bb, q, col, x, d
+    cdef int64_t cnt
+    cdef double dist, slip, dt, th, c, s, h02, h12, h22, a0, a1, v0x, v0y, wf, ux, uy, u, w
+    cdef double s0, s1, s2, s3, z0, z1, z2, z3, v, acc, nz
+    cdef double h[9]
+    cdef double hinv[9]
+    cdef double* g0 = &g[0, 0] if nj > 0 else NULL
+    cdef double* g1 = &g[1, 0] if nj > 0 else NULL
+    cdef const double* bi
+    while i < target:
+        i += 1
+        dist = hypot(poses[i, 0] - poses[i - 1, 0], poses[i, 1] - poses[i - 1, 1])
+        slip = slip2 * dist if (slip2 > 0.0 and dist > 0.0) else 0.0
+        if skippable[i] and i != target:
+            for j in range(nj):
+                r = 6 + 2 * j
+                if active[i, j]:
+                    cov[r, r] += slip
+                    cov[r + 1, r + 1] += slip
+                elif active[i - 1, j]:
+                    _zero_rows_cols(cov, r, dim)
+            continue
+        # process noise on the old state, before the map
+        k = 0
+        for j in range(nj):
+            if active[i, j] and active[i - 1, j]:
+                r = 6 + 2 * j
+                cov[r, r] += slip
+                cov[r + 1, r + 1] += slip
+            if fit_set[i, j]:
+                fit[k] = j
+                k += 1
+        dt = t[i] - t[i - 1]
+        if k == 1:
+            cov[2, 2] += single2 * dt
+        elif k == 0 and i > n_warmup:  # before the first anchor the pose IS the origin
+            cov[0, 0] += gap_m2 * dt
+            cov[1, 1] += gap_m2 * dt
+            cov[2, 2] += gap_rad2 * dt
+        th = poses[i, 2]
+        c, s = cos(th), sin(th)
+        bi = &body[i, 0, 0]
+        n_c = 3
+        for aa in range(n_used):  # only the rows the last step wrote are not zero
+            for x in range(dim):
+                m_rows[aa, x] = 0.0
+            for x in range(nj):
+                l_rows[aa, x] = 0.0
+        for aa in range(3):
+            rows[aa] = aa
+        n_s = 0
+        # pose rows: v_j = d(world position of joint j)/d(theta) = R S p_j
+        if k >= 2:
+            h02 = h12 = h22 = 0.0
+            for f in range(k):
+                j = fit[f]
+                vx[f] = -s * bi[2 * j] - c * bi[2 * j + 1]
+                vy[f] = c * bi[2 * j] - s * bi[2 * j + 1]
+                h02 += vx[f]
+                h12 += vy[f]
+                h22 += vx[f] * vx[f] + vy[f] * vy[f]
+            h[0] = <double>k
+            h[1] = 0.0
+            h[2] = h02
+            h[3] = 0.0
+            h[4] = <double>k
+            h[5] = h12
+            h[6] = h02
+            h[7] = h12
+            h[8] = h22
+            _inverse_or_raise(h, hinv)
+            for f in range(k):
+                j = fit[f]
+                r = 6 + 2 * j
+                supp[n_s], supp[n_s + 1] = r, r + 1
+                n_s += 2
+                _rotated_jacobian(bi, nj, j, middle, c, s, g0, g1)
+                for aa in range(3):
+                    a0 = hinv[3 * aa + 0] + hinv[3 * aa + 2] * vx[f]
+                    a1 = hinv[3 * aa + 1] + hinv[3 * aa + 2] * vy[f]
+                    m_rows[aa, r] = a0
+                    m_rows[aa, r + 1] = a1
+                    for q in range(nj):
+                        l_rows[aa, q] -= a0 * g0[q] + a1 * g1[q]
+        elif k == 1:
+            j = fit[0]
+            r = 6 + 2 * j
+            v0x = -s * bi[2 * j] - c * bi[2 * j + 1]
+            v0y = c * bi[2 * j] - s * bi[2 * j + 1]
+            m_rows[2, 2] = 1.0
+            m_rows[0, r] = 1.0
+            m_rows[1, r + 1] = 1.0
+            m_rows[0, 2] = -v0x
+            m_rows[1, 2] = -v0y
+            supp[0], supp[1], supp[2] = 2, r, r + 1
+            n_s = 3
+            _rotated_jacobian(bi, nj, j, middle, c, s, g0, g1)
+            for q in range(nj):
+                l_rows[0, q] = -g0[q]
+                l_rows[1, q] = -g1[q]
+        else:
+            for aa in range(3):
+                m_rows[aa, aa] = 1.0
+                supp[aa] = aa
+            n_s = 3
+        # running mean of pose_i * body_i: the c-th sample enters with weight 1/c
+        for j in range(nj):
+            cnt = update_count[i, j]
+            if cnt == 0:
+                continue
+            r = 6 + 2 * j
+            wf = 1.0 / cnt
+            ux = -s * bi[2 * j] - c * bi[2 * j + 1]
+            uy = c * bi[2 * j] - s * bi[2 * j + 1]
+            _rotated_jacobian(bi, nj, j, middle, c, s, g0, g1)
+            for d in range(2):
+                u = ux if d == 0 else uy
+                rows[n_c + d] = r + d
+                for col in range(n_s):
+                    q = supp[col]
+                    m_rows[n_c + d, q] = (m_rows[d, q] + u * m_rows[2, q]) * wf
+                for q in range(nj):
+                    l_rows[n_c + d, q] = (l_rows[d, q] + u * l_rows[2, q] + g[d, q]) * wf
+            if active[i - 1, j]:
+                m_rows[n_c, r] += (cnt - 1.0) * wf
+                m_rows[n_c + 1, r + 1] += (cnt - 1.0) * wf
+                supp[n_s], supp[n_s + 1] = r, r + 1
+                n_s += 2
+            n_c += 2
+        n_used = n_c
+        # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
+        for aa in range(n_c):
+            for x in range(dim):
+                mp[aa, x] = 0.0
+        for aa in range(n_c):
+            for col in range(n_s):
+                q = supp[col]
+                w = m_rows[aa, q]
+                if w != 0.0:
+                    for x in range(dim):
+                        mp[aa, x] += w * cov[q, x]
+        # Entry (a, b): the sum over the support of mp[a, q] m_rows[b, q], plus sigma^2 times
+        # the sum over joints of l_rows[a, q] l_rows[b, q], each in that order from 0; four
+        # entries of a row side by side (the same additions, four independent chains).
+        for aa in range(n_c):
+            bb = aa
+            while bb + 4 <= n_c:
+                s0 = s1 = s2 = s3 = 0.0
+                for col in range(n_s):
+                    q = supp[col]
+                    v = mp[aa, q]
+                    s0 += v * m_rows[bb, q]
+                    s1 += v * m_rows[bb + 1, q]
+                    s2 += v * m_rows[bb + 2, q]
+                    s3 += v * m_rows[bb + 3, q]
+                z0 = z1 = z2 = z3 = 0.0
+                for q in range(nj):
+                    v = l_rows[aa, q]
+                    z0 += v * l_rows[bb, q]
+                    z1 += v * l_rows[bb + 1, q]
+                    z2 += v * l_rows[bb + 2, q]
+                    z3 += v * l_rows[bb + 3, q]
+                s0 += sigma2 * z0
+                s1 += sigma2 * z1
+                s2 += sigma2 * z2
+                s3 += sigma2 * z3
+                block[aa, bb] = s0
+                block[bb, aa] = s0
+                block[aa, bb + 1] = s1
+                block[bb + 1, aa] = s1
+                block[aa, bb + 2] = s2
+                block[bb + 2, aa] = s2
+                block[aa, bb + 3] = s3
+                block[bb + 3, aa] = s3
+                bb += 4
+            while bb < n_c:
+                acc = 0.0
+                for col in range(n_s):
+                    q = supp[col]
+                    acc += mp[aa, q] * m_rows[bb, q]
+                nz = 0.0
+                for q in range(nj):
+                    nz += l_rows[aa, q] * l_rows[bb, q]
+                acc += sigma2 * nz
+                block[aa, bb] = acc
+                block[bb, aa] = acc
+                bb += 1
+        for aa in range(n_c):  # row and column of each changed state entry
+            r = rows[aa]
+            for x in range(dim):
+                v = mp[aa, x]
+                cov[r, x] = v
+                cov[x, r] = v
+        for aa in range(n_c):
+            for bb in range(n_c):
+                cov[rows[aa], rows[bb]] = block[aa, bb]
+        for j in range(nj):  # dropped reference points leave the state
+            if active[i - 1, j] and not active[i, j]:
+                _zero_rows_cols(cov, 6 + 2 * j, dim)
+
+
+cdef inline void _zero_rows_cols(double[:, ::1] cov, Py_ssize_t r, Py_ssize_t dim) noexcept:
+    """Rows and columns ``r, r + 1`` of ``cov`` to zero (a reference point leaves the state)."""
+    cdef Py_ssize_t x
+    for x in range(dim):
+        cov[r, x] = 0.0
+        cov[r + 1, x] = 0.0
+    for x in range(dim):
+        cov[x, r] = 0.0
+        cov[x, r + 1] = 0.0
