@@ -7,8 +7,14 @@ documents the state). `inv3`: the 3x3 inverse the pose fit's covariance needs, w
 operations of LAPACK's dgetrf + dgetri in the order OpenBLAS performs them for n = 3 (the
 inverse the numba kernels called), so the numbers are those of the earlier implementation.
 Bool arrays are read and written as bytes (numpy's bool is one byte, 0 or 1).
+
+C division (``cdivision``) is on where every divisor is non-zero by construction, so it
+changes no result, only drops the checks: the fit's point count (>= 2), the running-mean
+count (>= 1), a non-zero update count, and pivots tested against zero first; ``%`` is
+`_pymod` (Python's rule), not C's.
 """
 
+cimport cython
 from libc.math cimport atan2, cos, fabs, fmod, hypot, sin, sqrt, copysign, NAN
 from libc.stdint cimport int64_t
 
@@ -28,6 +34,7 @@ cdef inline double _pymod(double x, double y) noexcept nogil:
     return m
 
 
+@cython.cdivision(True)
 cdef inline int _inv3(double* a) noexcept nogil:
     """Invert the column-major 3x3 ``a`` in place; returns LAPACK's info (> 0: singular).
 
@@ -154,6 +161,7 @@ def inv3(const double[:, ::1] h):
     return out_arr
 
 
+@cython.cdivision(True)
 def trace(
     const double[:, :, ::1] body, const unsigned char[:, ::1] active, Py_ssize_t max_average,
     double slip_reject, double[:, ::1] poses, unsigned char[::1] gap, unsigned char[::1] single,
@@ -316,6 +324,7 @@ cdef inline void _rotated_jacobian(
         g1[q] = s * -dy + c * dx
 
 
+@cython.cdivision(True)
 def propagate(
     double[:, ::1] cov, Py_ssize_t i, Py_ssize_t target, const double[::1] t,
     const double[:, ::1] poses, const double[:, :, ::1] body,
