@@ -24,8 +24,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
+from proprioslam.kernels import contour as _kernels
 from proprioslam.robot import RobotModel
 
 __all__ = [
@@ -119,10 +119,11 @@ class CubicSpline:
 
     Speed: a map builds a few hundred of these on a handful of knots each, so numpy's
     per-call overhead was most of their cost; the element-wise parts (the tridiagonal
-    system, the piece coefficients, the evaluation) are compiled (`_spline_system`,
-    `_spline_pieces`, `_spline_eval`) with the numpy expressions' operations in the same
-    order, and the system is still solved by ``np.linalg.solve``: the same numbers, bit for
-    bit (tests/test_contour_spline_kernel.py holds them to the former numpy code).
+    system, the piece coefficients, the evaluation) are compiled ahead of time in
+    ``kernels/contour.pyx`` (`spline_system`, `spline_pieces`, `spline_eval`) with the numpy
+    expressions' operations in the same order, and the system is still solved by
+    ``np.linalg.solve``: the same numbers, bit for bit (tests/test_contour_spline_kernel.py
+    holds them to the former numpy code, tests/test_kernels_contour.py to numpy formulas).
     """
 
     def __init__(self, x: np.ndarray, y: np.ndarray, bc_type: str = "not-a-knot") -> None:
@@ -143,12 +144,13 @@ class CubicSpline:
         else:
             # The end rows' squares as numpy computes them (a float64 scalar's ** is pow()).
             sq = np.array([h[0] ** 2, h[-1] ** 2]) if bc_type != "natural" else np.zeros(2)
-            a, b, delta = _spline_system(h, flat, bc_type == "natural", sq)
+            a, b, delta = _kernels.spline_system(h, flat, bc_type == "natural", sq)
             slopes = np.linalg.solve(a, b)
         self.x = x
+        self._knots = np.ascontiguousarray(x)  # the kernel reads contiguous knots
         self._shape = y.shape[1:]
         # piece i on [x_i, x_i+1]: c0 + c1 d + c2 d^2 + c3 d^3 with d = x - x_i
-        self._c = _spline_pieces(h, flat, np.ascontiguousarray(slopes, dtype=float), delta)
+        self._c = _kernels.spline_pieces(h, flat, np.ascontiguousarray(slopes, dtype=float), delta)
 
     @staticmethod
     def _low_order_slopes(x, h, delta, n):
@@ -161,83 +163,8 @@ class CubicSpline:
 
     def __call__(self, xi: np.ndarray | float) -> np.ndarray:
         xi = np.asarray(xi, dtype=float)
-        out = _spline_eval(self.x, self._c, np.ascontiguousarray(xi.ravel()))
+        out = _kernels.spline_eval(self._knots, self._c, np.ascontiguousarray(xi.ravel()))
         return out.reshape(xi.shape + self._shape)
-
-
-@njit(cache=True)
-def _spline_system(h, flat, natural, sq):  # pragma: no cover - compiled
-    """The slopes' tridiagonal system ``a s = b`` and the chord slopes ``delta``, element for
-    element as the numpy expressions of the former code (``sq``: h[0]**2, h[-1]**2)."""
-    n, m = flat.shape
-    delta = np.empty((n - 1, m))
-    for i in range(n - 1):
-        for c in range(m):
-            delta[i, c] = (flat[i + 1, c] - flat[i, c]) / h[i]
-    a = np.zeros((n, n))
-    b = np.empty((n, m))
-    for i in range(1, n - 1):
-        a[i, i - 1] = h[i]
-        a[i, i] = 2.0 * (h[i - 1] + h[i])
-        a[i, i + 1] = h[i - 1]
-        for c in range(m):
-            b[i, c] = 3.0 * (h[i] * delta[i - 1, c] + h[i - 1] * delta[i, c])
-    if natural:  # second derivative zero at both ends
-        a[0, 0], a[0, 1] = 2.0, 1.0
-        a[n - 1, n - 2], a[n - 1, n - 1] = 1.0, 2.0
-        for c in range(m):
-            b[0, c] = 3.0 * delta[0, c]
-            b[n - 1, c] = 3.0 * delta[n - 2, c]
-    else:  # third derivative continuous at the second and last-but-one knots
-        d0 = h[0] + h[1]
-        a[0, 0], a[0, 1] = h[1], d0
-        d1 = h[n - 2] + h[n - 3]
-        a[n - 1, n - 2], a[n - 1, n - 1] = d1, h[n - 3]
-        w0 = (h[0] + 2.0 * d0) * h[1]
-        w1 = (2.0 * d1 + h[n - 2]) * h[n - 3]
-        for c in range(m):
-            b[0, c] = (w0 * delta[0, c] + sq[0] * delta[1, c]) / d0
-            b[n - 1, c] = (sq[1] * delta[n - 3, c] + w1 * delta[n - 2, c]) / d1
-    return a, b, delta
-
-
-@njit(cache=True)
-def _spline_pieces(h, flat, slopes, delta):  # pragma: no cover - compiled
-    """Piece coefficients ``(4, n-1, m)``: c3, c2, c1, c0 of every piece."""
-    n1, m = delta.shape
-    out = np.empty((4, n1, m))
-    for i in range(n1):
-        for c in range(m):
-            t = (slopes[i, c] + slopes[i + 1, c] - 2.0 * delta[i, c]) / h[i]
-            out[0, i, c] = t / h[i]
-            out[1, i, c] = (delta[i, c] - slopes[i, c]) / h[i] - t
-            out[2, i, c] = slopes[i, c]
-            out[3, i, c] = flat[i, c]
-    return out
-
-
-@njit(cache=True)
-def _spline_eval(x, coef, xi):  # pragma: no cover - compiled
-    """The spline at ``xi``: the piece of the last knot <= xi (end pieces extrapolate)."""
-    n = x.shape[0]
-    m = coef.shape[2]
-    out = np.empty((xi.shape[0], m))
-    for p in range(xi.shape[0]):
-        v = xi[p]
-        lo, hi = 0, n  # searchsorted(x, v, "right"): the first knot > v
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if x[mid] <= v:
-                lo = mid + 1
-            else:
-                hi = mid
-        k = min(max(lo - 1, 0), n - 2)
-        d = v - x[k]
-        for c in range(m):
-            out[p, c] = ((coef[0, k, c] * d + coef[1, k, c]) * d + coef[2, k, c]) * d + coef[
-                3, k, c
-            ]
-    return out
 
 
 def _bent_runs(q: np.ndarray, dead_band: float, min_run: int) -> list[tuple[int, int, int]]:

@@ -30,9 +30,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from proprioslam.contour import Contours, CubicSpline, end_condition
+from proprioslam.kernels import match as _kernels
 from proprioslam.robot import relative, transform_points, wrap_angle
 
 __all__ = [
@@ -273,13 +273,15 @@ def _closest(x, a, u, arc, length, s0, s1):
     """Closest points of queries ``x`` (B, m, 2) on polylines (vertices ``a`` (B, S+1, 2),
     unit tangents ``u`` (B, S, 2)) restricted to the arc-length pieces ``s0..s1`` (B,).
 
-    Closed-form point-to-segment distances over all segments (compiled: the match's inner
-    loop, ~60 % of its time in numpy). Returns the closest points (B, m, 2), their arc lengths
-    (B, m) and their segments' left normals (B, m, 2).
+    Closed-form point-to-segment distances over all segments; the loop (the match's inner
+    loop, ~60 % of its time in numpy) lives in ``kernels/match.pyx`` (`closest`), which skips
+    runs of segments that cannot hold the minimum and still returns the plain scan's answer
+    bit for bit (tests/test_match_closest.py, tests/test_kernels_match.py). Returns the
+    closest points (B, m, 2), their arc lengths (B, m) and their segments' left normals
+    (B, m, 2).
     """
-    x = np.ascontiguousarray(x, dtype=float)
-    return _closest_kernel(
-        x,
+    return _kernels.closest(
+        np.ascontiguousarray(x, dtype=float),
         np.ascontiguousarray(a, dtype=float),
         np.ascontiguousarray(u, dtype=float),
         np.ascontiguousarray(arc, dtype=float),
@@ -287,222 +289,6 @@ def _closest(x, a, u, arc, length, s0, s1):
         np.ascontiguousarray(s0, dtype=float),
         np.ascontiguousarray(s1, dtype=float),
     )
-
-
-_CHUNK = 8  # segments per bounding box of the closest-point search
-
-
-@njit(cache=True)
-def _closest_kernel(x, a, u, arc, length, s0, s1):  # pragma: no cover - compiled
-    """See `_closest`. The search visits the segments in order and keeps the first strict
-    minimum of the computed squared distance, as a plain scan does, but skips runs of
-    `_CHUNK` segments whose bounding box is farther than a distance already reached (the
-    previous query's segment or the best so far), by a margin far above rounding: a skipped
-    segment's computed distance exceeds the final minimum, so the result is the plain scan's,
-    bit for bit (tests/test_match_closest.py compares with the numpy formula)."""
-    n_b, n_m = x.shape[0], x.shape[1]
-    n_s = length.shape[1]
-    foot = np.empty((n_b, n_m, 2))
-    foot_arc = np.empty((n_b, n_m))
-    normal = np.empty((n_b, n_m, 2))
-    valid = np.empty(n_s, dtype=np.int64)
-    seg_lo = np.empty(n_s)
-    seg_hi = np.empty(n_s)
-    n_chunk_max = (n_s + _CHUNK - 1) // _CHUNK
-    box = np.empty((n_chunk_max, 4))  # x min, x max, y min, y max of a chunk's segments
-    box_size = np.empty(n_chunk_max)  # largest |coordinate| in it (for the margin)
-    for b in range(n_b):
-        # The segments inside the piece do not depend on the query: list them once, in
-        # order, so that each query visits only them (the others could never be chosen).
-        n_valid = 0
-        for j in range(n_s):
-            lo = max(s0[b] - arc[b, j], 0.0)  # the part of the segment inside the piece
-            hi = min(s1[b] - arc[b, j], length[b, j])
-            seg_lo[j], seg_hi[j] = lo, hi
-            if length[b, j] > 0.0 and hi >= lo:
-                valid[n_valid] = j
-                n_valid += 1
-        n_chunk = (n_valid + _CHUNK - 1) // _CHUNK
-        for c in range(n_chunk):
-            x0, x1, y0, y1 = np.inf, -np.inf, np.inf, -np.inf
-            for v in range(c * _CHUNK, min((c + 1) * _CHUNK, n_valid)):
-                j = valid[v]
-                for e in range(j, j + 2):  # both ends of segment j
-                    x0, x1 = min(x0, a[b, e, 0]), max(x1, a[b, e, 0])
-                    y0, y1 = min(y0, a[b, e, 1]), max(y1, a[b, e, 1])
-            box[c, 0], box[c, 1], box[c, 2], box[c, 3] = x0, x1, y0, y1
-            box_size[c] = max(max(abs(x0), abs(x1)), max(abs(y0), abs(y1)))
-        prev = valid[0] if n_valid else 0
-        for i in range(n_m):
-            px, py = x[b, i, 0], x[b, i, 1]
-            best, best_d2, best_tau = 0, np.inf, 0.0
-            # an upper bound of the minimum: the previous query's segment (queries are in
-            # order along a curve, so it is usually near)
-            bound = np.inf
-            if n_valid:
-                rx, ry = px - a[b, prev, 0], py - a[b, prev, 1]
-                proj = rx * u[b, prev, 0] + ry * u[b, prev, 1]
-                tau = min(max(proj, seg_lo[prev]), seg_hi[prev])
-                bound = rx * rx + ry * ry + tau * (tau - 2.0 * proj)
-            p_size = max(abs(px), abs(py))
-            for c in range(n_chunk):
-                dx = max(box[c, 0] - px, 0.0, px - box[c, 1])
-                dy = max(box[c, 2] - py, 0.0, py - box[c, 3])
-                scale = max(p_size, box_size[c]) + 1.0
-                margin = 1e-9 * scale * scale  # rounding of these sums is ~1e-15 scale^2
-                if dx * dx + dy * dy > min(bound, best_d2) + margin:
-                    continue
-                for v in range(c * _CHUNK, min((c + 1) * _CHUNK, n_valid)):
-                    j = valid[v]
-                    rx, ry = px - a[b, j, 0], py - a[b, j, 1]
-                    proj = rx * u[b, j, 0] + ry * u[b, j, 1]
-                    tau = min(max(proj, seg_lo[j]), seg_hi[j])
-                    d2 = rx * rx + ry * ry + tau * (tau - 2.0 * proj)  # |r - tau u|^2
-                    if d2 < best_d2:
-                        best, best_d2, best_tau = j, d2, tau
-            if best_d2 == np.inf:  # no segment inside the piece: as numpy's argmin, the first
-                rx, ry = px - a[b, 0, 0], py - a[b, 0, 1]
-                proj = rx * u[b, 0, 0] + ry * u[b, 0, 1]
-                best_tau = min(max(proj, seg_lo[0]), seg_hi[0])
-            else:
-                prev = best
-            ux, uy = u[b, best, 0], u[b, best, 1]
-            foot[b, i, 0] = a[b, best, 0] + best_tau * ux
-            foot[b, i, 1] = a[b, best, 1] + best_tau * uy
-            foot_arc[b, i] = arc[b, best] + best_tau
-            normal[b, i, 0] = -uy
-            normal[b, i, 1] = ux
-    return foot, foot_arc, normal
-
-
-@njit(cache=True)
-def _evaluate_kernel(
-    pts0, u0, arc, length, total, last, on_b, swap, end_idx, frac, n, xi
-):  # pragma: no cover - compiled; _Problem._evaluate_numpy is the reference
-    """``_Problem.evaluate``'s residuals and Jacobian, one row (curve) and sample at a time."""
-    rows, n_pts = pts0.shape[0], pts0.shape[1]
-    k = frac.shape[0]
-    c, s = math.cos(xi[2]), math.sin(xi[2])
-    tx, ty = xi[0], xi[1]
-    pts = pts0.copy()
-    u = u0.copy()
-    for i in range(rows):
-        if on_b[i]:
-            for j in range(n_pts):
-                x, y = pts0[i, j, 0], pts0[i, j, 1]
-                pts[i, j, 0] = c * x - s * y + tx
-                pts[i, j, 1] = s * x + c * y + ty
-            for j in range(n_pts - 1):
-                x, y = u0[i, j, 0], u0[i, j, 1]
-                u[i, j, 0] = c * x - s * y
-                u[i, j, 1] = s * x + c * y
-    # findSections: each row's arc closest to the other curve's end point.
-    ends = np.empty((rows, 1, 2))
-    for i in range(rows):
-        ends[i, 0, 0] = pts[swap[i], end_idx[i], 0]
-        ends[i, 0, 1] = pts[swap[i], end_idx[i], 1]
-    _, arc_end2, n_end = _closest_kernel(ends, pts, u, arc, length, np.zeros(rows), total)
-    arc_end = arc_end2[:, 0]
-    d_bound = np.zeros((rows, 3))
-    for i in range(rows):
-        ux, uy = n_end[i, 0, 1], -n_end[i, 0, 0]
-        lx, ly = ends[i, 0, 0] - tx, ends[i, 0, 1] - ty
-        if arc_end[i] > 1e-12 and arc_end[i] < total[i] - 1e-12:
-            sg = 1.0 if on_b[swap[i]] else -1.0
-            d_bound[i, 0] = ux * sg
-            d_bound[i, 1] = uy * sg
-            d_bound[i, 2] = (lx * uy - ly * ux) * sg
-    s0 = np.zeros(rows)
-    s1 = np.empty(rows)
-    for i in range(n):
-        s1[i] = arc_end[i]  # front section [0, b1]
-        s0[n + i] = arc_end[n + i]  # back section [a2, end]
-        s1[n + i] = total[n + i]
-    # uniformPoints: k samples per section, in a's frame.
-    s_samp = np.empty((rows, k))
-    samples = np.empty((rows, k, 2))
-    u_s = np.empty((rows, k, 2))
-    for i in range(rows):
-        row_arc = arc[i, : last[i] + 1]
-        for m in range(k):
-            sm = s0[i] + (s1[i] - s0[i]) * frac[m]
-            s_samp[i, m] = sm
-            if sm <= 0.0:
-                px, py = pts0[i, 0, 0], pts0[i, 0, 1]
-            elif sm >= total[i]:
-                px, py = pts0[i, last[i], 0], pts0[i, last[i], 1]
-            else:
-                j = np.searchsorted(row_arc, sm, "right") - 1
-                f = (sm - row_arc[j]) / (row_arc[j + 1] - row_arc[j])
-                px = pts0[i, j, 0] + f * (pts0[i, j + 1, 0] - pts0[i, j, 0])
-                py = pts0[i, j, 1] + f * (pts0[i, j + 1, 1] - pts0[i, j, 1])
-            jt = np.searchsorted(arc[i], sm, "right") - 1
-            jt = min(max(jt, 0), last[i] - 1)
-            if on_b[i]:
-                samples[i, m, 0] = c * px - s * py + tx
-                samples[i, m, 1] = s * px + c * py + ty
-            else:
-                samples[i, m, 0] = px
-                samples[i, m, 1] = py
-            u_s[i, m, 0] = u[i, jt, 0]
-            u_s[i, m, 1] = u[i, jt, 1]
-    # closest: each section's samples against the other curve's section.
-    o_pts = np.empty_like(pts)
-    o_u = np.empty_like(u)
-    o_arc = np.empty_like(arc)
-    o_len = np.empty_like(length)
-    o_s0 = np.empty(rows)
-    o_s1 = np.empty(rows)
-    for i in range(rows):
-        o = swap[i]
-        o_pts[i] = pts[o]
-        o_u[i] = u[o]
-        o_arc[i] = arc[o]
-        o_len[i] = length[o]
-        o_s0[i] = s0[o]
-        o_s1[i] = s1[o]
-    foot, foot_arc, normal = _closest_kernel(samples, o_pts, o_u, o_arc, o_len, o_s0, o_s1)
-    r = np.empty((rows, k))
-    jac = np.empty((rows, k, 3))
-    e = np.empty((rows, k, 2))
-    moving = np.empty((rows, k, 2))
-    for i in range(rows):
-        o = swap[i]
-        sign = 1.0 if on_b[i] else -1.0
-        for m in range(k):
-            vx = samples[i, m, 0] - foot[i, m, 0]
-            vy = samples[i, m, 1] - foot[i, m, 1]
-            nx, ny = normal[i, m, 0], normal[i, m, 1]
-            d = math.hypot(vx, vy)
-            side = -1.0 if vx * nx + vy * ny < 0.0 else 1.0
-            r[i, m] = side * d
-            if d > 1e-12:
-                ex, ey = vx / d * side, vy / d * side
-            else:
-                ex, ey = nx, ny
-            e[i, m, 0], e[i, m, 1] = ex, ey
-            if on_b[i]:
-                mx, my = samples[i, m, 0] - tx, samples[i, m, 1] - ty
-            else:
-                mx, my = foot[i, m, 0] - tx, foot[i, m, 1] - ty
-            moving[i, m, 0], moving[i, m, 1] = mx, my
-            j0, j1, j2 = ex * sign, ey * sign, (mx * ey - my * ex) * sign
-            share = frac[m] if i < n else 1.0 - frac[m]
-            slide = (ex * u_s[i, m, 0] + ey * u_s[i, m, 1]) * share
-            j0 += slide * d_bound[i, 0]
-            j1 += slide * d_bound[i, 1]
-            j2 += slide * d_bound[i, 2]
-            if i < n:
-                clamped = abs(foot_arc[i, m] - s0[o]) < 1e-12
-            else:
-                clamped = abs(foot_arc[i, m] - s1[o]) < 1e-12
-            if clamped:
-                along = ex * ny - ey * nx  # e . (n_y, -n_x), the foot's tangent
-                j0 -= along * d_bound[o, 0]
-                j1 -= along * d_bound[o, 1]
-                j2 -= along * d_bound[o, 2]
-            jac[i, m, 0], jac[i, m, 1], jac[i, m, 2] = j0, j1, j2
-    return r, jac, s1 - s0, foot_arc, moving, e, s_samp
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -530,6 +316,7 @@ class _Problem:
         self.end_idx = np.concatenate((st.last[n:], np.zeros(n, dtype=int)))  # t2 of back, o1
         self.full0 = np.zeros(2 * self.n)
         self.frac = np.linspace(0.0, 1.0, k) if k > 1 else np.array([0.5])
+        self._total = np.ascontiguousarray(st.total)  # the compiled kernel reads contiguous
         self.n_evals = 0
         self._key: bytes | None = None
         self._val: tuple | None = None
@@ -547,15 +334,18 @@ class _Problem:
         return foot_arc, moving, sign, rot, e
 
     def evaluate(self, xi: np.ndarray):
-        """Residuals (2kn,), Jacobian (2kn, 3), weights (2kn,), shortest section length."""
+        """Residuals (2kn,), Jacobian (2kn, 3), weights (2kn,), shortest section length.
+
+        The loop lives in ``kernels/match.pyx`` (`evaluate`); `_evaluate_numpy` is its
+        readable reference (tests/test_match_kernel.py)."""
         xi = np.asarray(xi, dtype=float)
         key = xi.tobytes()
         if key == self._key:
             return self._val
         self.n_evals += 1
         st, n, k = self.stack, self.n, self.k
-        r, jac, lengths, foot_arc, moving, e, s_samp = _evaluate_kernel(
-            st.pts, st.u, st.arc, st.length, st.total, st.last, self.on_b, self.swap,
+        r, jac, lengths, foot_arc, moving, e, s_samp = _kernels.evaluate(
+            st.pts, st.u, st.arc, st.length, self._total, st.last, self.on_b, self.swap,
             self.end_idx, self.frac, n, xi,
         )  # fmt: skip
         w = np.repeat(lengths / (2.0 * k), k)
@@ -671,15 +461,15 @@ def _front_is_b(a: Contours, b: Contours, guess: np.ndarray) -> bool:
         raise ValueError("a contour needs at least 2 points")
     # b's start on a, a's start on b: one polyline each (the closest point on one does not
     # depend on the other, so this is what one padded call of both would give)
-    on_a = _closest_kernel(cb[None, :1], *_one_line(ca))[1][0, 0]
-    on_b = _closest_kernel(ca[None, :1], *_one_line(cb))[1][0, 0]
+    on_a = _kernels.closest(np.ascontiguousarray(cb[None, :1]), *_one_line(ca))[1][0, 0]
+    on_b = _kernels.closest(np.ascontiguousarray(ca[None, :1]), *_one_line(cb))[1][0, 0]
     if on_a == on_b:
         return bool(guess[0] >= 0.0)
     return bool(on_a > on_b)
 
 
 def _one_line(c: np.ndarray) -> tuple[np.ndarray, ...]:
-    """A polyline's arrays for `_closest_kernel` (vertices, unit tangents, arc lengths,
+    """A polyline's arrays for `kernels.match.closest` (vertices, unit tangents, arc lengths,
     segment lengths, the piece 0..total), as `_Polylines` computes them."""
     c = np.ascontiguousarray(c)
     seg = np.diff(c, axis=0)
@@ -1027,9 +817,10 @@ def _control_point_design(
     """d residual / d control points, ``(2n, k, columns)`` (None: no usable control points).
 
     The spline weights at every sample's and foot's arc length are interpolated by a compiled
-    kernel that computes exactly what ``np.interp`` computes, column by column (the same
-    bracketing knot, the same slope and formula): `_control_point_design_numpy` is the
-    readable reference, and a test holds the two equal bit for bit.
+    kernel (``kernels/match.pyx``, `design`) that computes exactly what ``np.interp``
+    computes, column by column (the same bracketing knot, the same slope and formula):
+    `_control_point_design_numpy` is the readable reference, and a test holds the two equal
+    bit for bit.
     """
     problem.evaluate(xi)
     foot_arc, _, _, rot, e = problem._aux
@@ -1072,60 +863,33 @@ def _control_point_design(
     return g
 
 
-@njit(cache=True)
 def _design_kernel(
-    g, entry_key, entry_arc, entry_sign, entry_er, grids, weights, key_len, key_m, key_col
-):  # pragma: no cover - compiled; _control_point_design_numpy is the reference
-    """Fill ``g`` as `_control_point_design_numpy` does; ``np.interp``'s arithmetic exactly."""
-    for ent in range(entry_key.shape[0]):
-        q = entry_key[ent]
-        if q < 0:
-            continue
-        row = ent // 2
-        n_grid, m, c0 = key_len[q], key_m[q], key_col[q]
-        xp = grids[q]
-        sign = entry_sign[ent]
-        for i in range(entry_arc.shape[1]):
-            x = entry_arc[ent, i]
-            ex = sign * entry_er[ent, i, 0]
-            ey = sign * entry_er[ent, i, 1]
-            # np.interp: the knot j with xp[j] <= x < xp[j + 1]
-            if math.isnan(x):
-                j = -2
-            elif x > xp[n_grid - 1]:
-                j = n_grid
-            elif x < xp[0]:
-                j = -1
-            else:
-                lo, hi = 0, n_grid - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[-1]
-                if x >= xp[hi]:
-                    lo = hi
-                while hi - lo > 1:
-                    mid = (lo + hi) // 2
-                    if xp[mid] <= x:
-                        lo = mid
-                    else:
-                        hi = mid
-                j = lo
-            for col in range(m):
-                if j == -2:
-                    w = x
-                elif j == -1:
-                    w = weights[q, 0, col]
-                elif j >= n_grid - 1:
-                    w = weights[q, n_grid - 1, col]
-                elif xp[j] == x:
-                    w = weights[q, j, col]
-                else:
-                    y0, y1 = weights[q, j, col], weights[q, j + 1, col]
-                    slope = (y1 - y0) / (xp[j + 1] - xp[j])
-                    w = slope * (x - xp[j]) + y0
-                    if math.isnan(w):
-                        w = slope * (x - xp[j + 1]) + y1
-                        if math.isnan(w) and y0 == y1:
-                            w = y0
-                g[row, i, c0 + 2 * col] += ex * w
-                g[row, i, c0 + 2 * col + 1] += ey * w
+    g: np.ndarray,
+    entry_key: np.ndarray,
+    entry_arc: np.ndarray,
+    entry_sign: np.ndarray,
+    entry_er: np.ndarray,
+    grids: np.ndarray,
+    weights: np.ndarray,
+    key_len: np.ndarray,
+    key_m: np.ndarray,
+    key_col: np.ndarray,
+) -> None:
+    """Fill ``g`` in place as `_control_point_design_numpy` does, ``np.interp``'s arithmetic
+    exactly; the loop lives in ``kernels/match.pyx`` (`design`). ``g`` must be C-contiguous
+    float64 (it is written in place); the other arrays are made so."""
+    _kernels.design(
+        g,
+        np.ascontiguousarray(entry_key, dtype=np.int64),
+        np.ascontiguousarray(entry_arc, dtype=float),
+        np.ascontiguousarray(entry_sign, dtype=float),
+        np.ascontiguousarray(entry_er, dtype=float),
+        np.ascontiguousarray(grids, dtype=float),
+        np.ascontiguousarray(weights, dtype=float),
+        np.ascontiguousarray(key_len, dtype=np.int64),
+        np.ascontiguousarray(key_m, dtype=np.int64),
+        np.ascontiguousarray(key_col, dtype=np.int64),
+    )
 
 
 def _control_point_design_numpy(
