@@ -461,8 +461,10 @@ def _front_is_b(a: Contours, b: Contours, guess: np.ndarray) -> bool:
         raise ValueError("a contour needs at least 2 points")
     # b's start on a, a's start on b: one polyline each (the closest point on one does not
     # depend on the other, so this is what one padded call of both would give)
-    on_a = _kernels.closest(np.ascontiguousarray(cb[None, :1]), *_one_line(ca))[1][0, 0]
-    on_b = _kernels.closest(np.ascontiguousarray(ca[None, :1]), *_one_line(cb))[1][0, 0]
+    start_a = np.ascontiguousarray(ca[None, :1], dtype=float)
+    start_b = np.ascontiguousarray(cb[None, :1], dtype=float)
+    on_a = _kernels.closest(start_b, *_one_line(ca))[1][0, 0]
+    on_b = _kernels.closest(start_a, *_one_line(cb))[1][0, 0]
     if on_a == on_b:
         return bool(guess[0] >= 0.0)
     return bool(on_a > on_b)
