@@ -199,6 +199,7 @@ def spline_eval(x_obj, coef_obj, xi_obj):
     cdef double* out
     cdef Py_ssize_t n, m, n_p, n1, p, c, lo, hi, mid, k, i0
     cdef double v, d
+    cdef bint right
     try:
         _acquire(&bufs, x_obj, b"d", 1, False, <void**>&x)
         n = _dim(&bufs, 0)
@@ -216,12 +217,11 @@ def spline_eval(x_obj, coef_obj, xi_obj):
             v = xi[p]
             lo = 0
             hi = n  # searchsorted(x, v, "right"): the first knot > v
-            while lo < hi:
+            while lo < hi:  # branch-free halving: the same lo, hi as if/else
                 mid = (lo + hi) >> 1
-                if x[mid] <= v:
-                    lo = mid + 1
-                else:
-                    hi = mid
+                right = x[mid] <= v
+                lo = mid + 1 if right else lo
+                hi = hi if right else mid
             k = min(max(lo - 1, 0), n - 2)
             d = v - x[k]
             for c in range(m):

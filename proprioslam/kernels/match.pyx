@@ -108,12 +108,12 @@ cdef inline Py_ssize_t _search_right(const double* a, Py_ssize_t n, double v) no
     """np.searchsorted(a[:n], v, "right"): the first index whose value is > v (NaN sorts
     last, so a NaN ``v`` gives n), numpy's bisection."""
     cdef Py_ssize_t lo = 0, hi = n, mid
-    while lo < hi:
+    cdef bint right
+    while lo < hi:  # branch-free halving: the same lo, hi as if/else, no mispredictions
         mid = lo + ((hi - lo) >> 1)
-        if v != v or a[mid] <= v:
-            lo = mid + 1
-        else:
-            hi = mid
+        right = v != v or a[mid] <= v
+        lo = mid + 1 if right else lo
+        hi = hi if right else mid
     return lo
 
 
@@ -600,6 +600,84 @@ def evaluate(pts0_obj, u0_obj, arc_obj, length_obj, total_obj, last_obj, on_b_ob
 
 
 # ------------------------------------------------------------------------ design matrix
+cdef int _design_core(
+    double* g, Py_ssize_t g_k, Py_ssize_t g_cols,
+    const int64_t* entry_key, Py_ssize_t n_ent, const double* entry_arc, Py_ssize_t k,
+    const double* entry_sign, const double* entry_er,
+    const double* grids, Py_ssize_t n_grid_max, const double* weights, Py_ssize_t width,
+    const int64_t* key_len, const int64_t* key_m, const int64_t* key_col,
+) except -1 nogil:
+    """The loop of `design` on checked arrays (a function of its own: plain C locals)."""
+    cdef Py_ssize_t ent, q, n_grid, m, c0, i, j, lo, hi, mid, col
+    cdef double sign, x, ex, ey, w, y0, y1, slope, span, dx0, dx1
+    cdef bint below
+    cdef const double* xp
+    cdef const double* wq
+    cdef const double* wj
+    cdef double* gr
+    for ent in range(n_ent):
+        q = entry_key[ent]
+        if q < 0:
+            continue
+        n_grid = key_len[q]
+        m = key_m[q]
+        c0 = key_col[q]
+        xp = grids + q * n_grid_max
+        wq = weights + q * n_grid_max * width
+        sign = entry_sign[ent]
+        for i in range(k):
+            x = entry_arc[ent * k + i]
+            ex = sign * entry_er[2 * (ent * k + i)]
+            ey = sign * entry_er[2 * (ent * k + i) + 1]
+            gr = g + ((ent >> 1) * g_k + i) * g_cols + c0
+            # np.interp: the knot j with xp[j] <= x < xp[j + 1]
+            if x != x:
+                j = -2
+            elif x > xp[n_grid - 1]:
+                j = n_grid
+            elif x < xp[0]:
+                j = -1
+            else:
+                lo = 0
+                hi = n_grid - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[-1]
+                if x >= xp[hi]:
+                    lo = hi
+                while hi - lo > 1:  # branch-free halving (the same lo, hi as if/else)
+                    mid = (lo + hi) >> 1
+                    below = xp[mid] <= x
+                    lo = mid if below else lo
+                    hi = hi if below else mid
+                j = lo
+            # the case does not depend on the column: one loop per case
+            if j == -2:
+                for col in range(m):
+                    gr[2 * col] += ex * x
+                    gr[2 * col + 1] += ey * x
+            elif j == -1 or j >= n_grid - 1 or xp[j] == x:
+                wj = wq + (0 if j == -1 else (n_grid - 1 if j >= n_grid - 1 else j)) * width
+                for col in range(m):
+                    w = wj[col]
+                    gr[2 * col] += ex * w
+                    gr[2 * col + 1] += ey * w
+            else:
+                wj = wq + j * width
+                span = xp[j + 1] - xp[j]
+                dx0 = x - xp[j]
+                dx1 = x - xp[j + 1]
+                for col in range(m):
+                    y0 = wj[col]
+                    y1 = wj[width + col]
+                    slope = (y1 - y0) / span
+                    w = slope * dx0 + y0
+                    if w != w:
+                        w = slope * dx1 + y1
+                        if w != w and y0 == y1:
+                            w = y0
+                    gr[2 * col] += ex * w
+                    gr[2 * col + 1] += ey * w
+    return 0
+
+
 def design(g_obj, entry_key_obj, entry_arc_obj, entry_sign_obj, entry_er_obj, grids_obj,
            weights_obj, key_len_obj, key_m_obj, key_col_obj):
     """Add every entry's spline weights, times its residual direction, into ``g`` (2n, k,
@@ -619,12 +697,7 @@ def design(g_obj, entry_key_obj, entry_arc_obj, entry_sign_obj, entry_er_obj, gr
     cdef const int64_t* key_len
     cdef const int64_t* key_m
     cdef const int64_t* key_col
-    cdef const double* xp
-    cdef const double* wq
-    cdef double* gr
-    cdef Py_ssize_t g_rows, g_k, g_cols, n_ent, k, n_keys, n_grid_max, width
-    cdef Py_ssize_t ent, q, n_grid, m, c0, i, j, lo, hi, mid, col
-    cdef double sign, x, ex, ey, w, y0, y1, slope
+    cdef Py_ssize_t g_rows, g_k, g_cols, n_ent, k, n_keys, n_grid_max, width, ent, q
     try:
         _acquire(&bufs, g_obj, b"d", 3, True, <void**>&g)
         g_rows, g_k, g_cols = _dim(&bufs, 0), _dim(&bufs, 1), _dim(&bufs, 2)
@@ -663,59 +736,9 @@ def design(g_obj, entry_key_obj, entry_arc_obj, entry_sign_obj, entry_er_obj, gr
                     or not 1 <= key_len[q] <= n_grid_max or not 0 <= key_m[q] <= width
                     or key_col[q] < 0 or key_col[q] + 2 * key_m[q] > g_cols):
                 raise ValueError("an entry's key, row or columns are out of range")
-        for ent in range(n_ent):
-            q = entry_key[ent]
-            if q < 0:
-                continue
-            n_grid = key_len[q]
-            m = key_m[q]
-            c0 = key_col[q]
-            xp = grids + q * n_grid_max
-            wq = weights + q * n_grid_max * width
-            sign = entry_sign[ent]
-            for i in range(k):
-                x = entry_arc[ent * k + i]
-                ex = sign * entry_er[2 * (ent * k + i)]
-                ey = sign * entry_er[2 * (ent * k + i) + 1]
-                gr = g + ((ent >> 1) * g_k + i) * g_cols + c0
-                # np.interp: the knot j with xp[j] <= x < xp[j + 1]
-                if x != x:
-                    j = -2
-                elif x > xp[n_grid - 1]:
-                    j = n_grid
-                elif x < xp[0]:
-                    j = -1
-                else:
-                    lo = 0
-                    hi = n_grid - 1  # xp[lo] <= x, and x < xp[hi] unless x == xp[-1]
-                    if x >= xp[hi]:
-                        lo = hi
-                    while hi - lo > 1:
-                        mid = (lo + hi) >> 1
-                        if xp[mid] <= x:
-                            lo = mid
-                        else:
-                            hi = mid
-                    j = lo
-                for col in range(m):
-                    if j == -2:
-                        w = x
-                    elif j == -1:
-                        w = wq[col]
-                    elif j >= n_grid - 1:
-                        w = wq[(n_grid - 1) * width + col]
-                    elif xp[j] == x:
-                        w = wq[j * width + col]
-                    else:
-                        y0 = wq[j * width + col]
-                        y1 = wq[(j + 1) * width + col]
-                        slope = (y1 - y0) / (xp[j + 1] - xp[j])
-                        w = slope * (x - xp[j]) + y0
-                        if w != w:
-                            w = slope * (x - xp[j + 1]) + y1
-                            if w != w and y0 == y1:
-                                w = y0
-                    gr[2 * col] += ex * w
-                    gr[2 * col + 1] += ey * w
+        _design_core(
+            g, g_k, g_cols, entry_key, n_ent, entry_arc, k, entry_sign, entry_er, grids,
+            n_grid_max, weights, width, key_len, key_m, key_col,
+        )
     finally:
         _release(&bufs)
