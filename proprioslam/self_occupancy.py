@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 import shapely
-from numba import njit
 from shapely.geometry.base import BaseGeometry
 
+from proprioslam.kernels import self_occupancy as _kernels
 from proprioslam.robot import RobotModel, relative
 
 __all__ = [
@@ -171,32 +171,16 @@ def place_self_occupancy(occ: SelfOccupancy, node_poses: np.ndarray) -> np.ndarr
 
 
 def _moved_mask(world_corners: np.ndarray, eps: float) -> np.ndarray:
-    """(M, n) bool: keep a footprint unless it sits within ``eps`` of the last kept one."""
+    """(M, n) bool: keep a footprint unless it sits within ``eps`` of the last kept one.
+
+    The loop over observations is compiled (`kernels/self_occupancy.pyx`, `moved_kernel`): a
+    Python loop was ~25 us each; tests/test_kernels_self_occupancy.py holds it to this rule.
+    """
     m, n = world_corners.shape[:2]
     if eps <= 0 or m == 0:
         return np.ones((m, n), dtype=bool)
     flat = np.ascontiguousarray(world_corners, dtype=float).reshape(m, n, 8)  # x, y x 4
-    return _moved_kernel(flat, float(eps) * float(eps))
-
-
-@njit(cache=True)
-def _moved_kernel(flat: np.ndarray, eps2: float) -> np.ndarray:
-    """`_moved_mask`'s loop over observations, compiled (a Python loop was ~25 us each)."""
-    m, n = flat.shape[0], flat.shape[1]
-    keep = np.ones((m, n), dtype=np.bool_)
-    last = flat[0].copy()
-    for i in range(1, m):
-        for j in range(n):
-            far = 0.0  # squared distance of the farthest-moved corner
-            for c in range(4):
-                dx = flat[i, j, 2 * c] - last[j, 2 * c]
-                dy = flat[i, j, 2 * c + 1] - last[j, 2 * c + 1]
-                far = max(far, dx * dx + dy * dy)
-            moved = far >= eps2
-            keep[i, j] = moved
-            if moved:
-                last[j] = flat[i, j]
-    return keep
+    return _kernels.moved_kernel(flat, float(eps) * float(eps))
 
 
 INTERIOR_CELL_M = 0.01  # cell of the interior raster in `union_footprints` (speed only:
@@ -250,124 +234,6 @@ def _rectangles(corners: np.ndarray):
     return ctr, e_u / safe_u[:, None], e_v / safe_v[:, None], 0.5 * len_u, 0.5 * len_v, rect
 
 
-@njit(cache=True)
-def _line_interval(cx, cy, ux, uy, vx, vy, half_u, half_v, y):
-    """x-range where the horizontal line ``y`` crosses one rectangle (centre ``cx, cy``, unit
-    axes ``u``, ``v``, half-extents): ``(xmin, xmax)``, xmin > xmax where it misses.
-
-    On a line, ``|(p - c) . u| <= half_u`` is an interval of x (or all or nothing when u is
-    vertical), and so is the v condition: the crossing is their intersection.
-    """
-    if half_u <= 0.0 or half_v <= 0.0:
-        return np.inf, -np.inf
-    dy = y - cy
-    xmin, xmax = -np.inf, np.inf
-    for k in range(2):
-        ax_x, ax_y, hh = (ux, uy, half_u) if k == 0 else (vx, vy, half_v)
-        level = dy * ax_y
-        if abs(ax_x) < 1e-12:  # the axis is vertical: the line is all in or all out
-            if abs(level) > hh:
-                return np.inf, -np.inf
-            continue
-        e0, e1 = (-hh - level) / ax_x, (hh - level) / ax_x
-        xmin = max(xmin, min(e0, e1))
-        xmax = min(xmax, max(e0, e1))
-    return xmin + cx, xmax + cx
-
-
-@njit(cache=True)
-def _scan_cells(ctr, u, v, a, b, rect, box_lo, box_hi, lo, cell, nx, ny, band):
-    """The two scanline passes of `_interior_cells` (compiled: one loop over footprints and
-    their rows of cells, instead of (footprints x rows) temporaries and a dense difference
-    array per chunk). Returns ``(covered (ny, nx) bool, redundant (F,) bool, runs (R, 3))``,
-    runs being the covered cells as row strips (row, first column, column past the last). ``band``
-    shrinks the footprint for the redundancy test only (see `union_footprints`)."""
-    n = ctr.shape[0]
-    h = 0.5 * cell
-    margin = 1e-9
-    covered = np.zeros((ny, nx), dtype=np.bool_)
-    for f in range(n):
-        if not rect[f]:
-            continue
-        su = h * (abs(u[f, 0]) + abs(u[f, 1]))  # half-extent of a cell along u
-        sv = h * (abs(v[f, 0]) + abs(v[f, 1]))
-        inner_u, inner_v = a[f] - su - margin, b[f] - sv - margin
-        if inner_u <= 0.0 or inner_v <= 0.0:
-            continue
-        r0 = max(0, int(np.floor((box_lo[f, 1] - lo[1]) / cell)) - 1)
-        r1 = min(ny - 1, int(np.floor((box_hi[f, 1] - lo[1]) / cell)) + 1)
-        for r in range(r0, r1 + 1):
-            y = lo[1] + (r + 0.5) * cell
-            xmin, xmax = _line_interval(
-                ctr[f, 0], ctr[f, 1], u[f, 0], u[f, 1], v[f, 0], v[f, 1], inner_u, inner_v, y
-            )
-            if not xmin <= xmax:
-                continue
-            c0 = max(0.0, np.ceil((xmin + margin - lo[0]) / cell - 0.5))
-            c1 = min(nx - 1.0, np.floor((xmax - margin - lo[0]) / cell - 0.5))
-            for c in range(int(c0), int(c1) + 1):
-                covered[r, c] = True
-    prefix = np.zeros((ny, nx + 1), dtype=np.int32)
-    n_runs = 0
-    for r in range(ny):
-        acc = 0
-        for c in range(nx):
-            acc += covered[r, c]
-            prefix[r, c + 1] = acc
-            if covered[r, c] and (c == 0 or not covered[r, c - 1]):
-                n_runs += 1
-    # the covered cells as runs along rows, row-major: (row, first column, column past last)
-    runs = np.empty((n_runs, 3), dtype=np.int64)
-    k = 0
-    for r in range(ny):
-        c = 0
-        while c < nx:
-            if covered[r, c]:
-                c0 = c
-                while c < nx and covered[r, c]:
-                    c += 1
-                runs[k, 0], runs[k, 1], runs[k, 2] = r, c0, c
-                k += 1
-            else:
-                c += 1
-    redundant = np.zeros(n, dtype=np.bool_)
-    for f in range(n):
-        if not rect[f] or a[f] <= band or b[f] <= band:  # nothing left inside the band
-            continue
-        su = h * (abs(u[f, 0]) + abs(u[f, 1]))
-        sv = h * (abs(v[f, 0]) + abs(v[f, 1]))
-        outer_u, outer_v = a[f] + su + margin - band, b[f] + sv + margin - band
-        # every row whose cells the footprint's box (grown by half a cell) can reach
-        grow = h + margin - band
-        y_lo, y_hi = box_lo[f, 1] - grow, box_hi[f, 1] + grow
-        r0 = max(0, int(np.ceil((y_lo - lo[1]) / cell - 0.5)))
-        r1 = int(np.floor((y_hi - lo[1]) / cell - 0.5))
-        if r1 >= ny:  # reaches past the grid: cannot be proven inside
-            continue
-        inside = True
-        for r in range(r0, r1 + 1):
-            y = lo[1] + (r + 0.5) * cell
-            xmin, xmax = _line_interval(
-                ctr[f, 0], ctr[f, 1], u[f, 0], u[f, 1], v[f, 0], v[f, 1], outer_u, outer_v, y
-            )
-            xmin = max(xmin, box_lo[f, 0] - grow)
-            xmax = min(xmax, box_hi[f, 0] + grow)
-            c0 = np.ceil((xmin - margin - lo[0]) / cell - 0.5)
-            c1 = np.floor((xmax + margin - lo[0]) / cell - 0.5)
-            if not c0 <= c1:
-                continue
-            c0 = max(c0, 0.0)
-            c1 = min(c1, nx - 1.0)
-            if c0 > c1:
-                continue
-            i0, i1 = int(c0), int(c1)
-            if prefix[r, i1 + 1] - prefix[r, i0] != i1 - i0 + 1:
-                inside = False
-                break
-        redundant[f] = inside
-    return covered, redundant, runs
-
-
 def _interior_cells(corners: np.ndarray, cell: float, band: float = 0.0):
     """Cells lying wholly inside at least one footprint, and the footprints lying wholly in
     such cells.
@@ -395,11 +261,15 @@ def _footprint_geometry(corners: np.ndarray) -> tuple:
 
 def _interior(corners: np.ndarray, cell: float, band: float, geom: tuple):
     """`_interior_cells` with the footprints' `_footprint_geometry`, plus the covered
-    cells as row runs ``(R, 3)`` (row, first column, column past the last), row-major."""
+    cells as row runs ``(R, 3)`` (row, first column, column past the last), row-major.
+
+    The two scanline passes are one compiled loop over footprints and their rows of cells
+    (`kernels/self_occupancy.pyx`, `scan_cells`), instead of (footprints x rows) temporaries
+    and a dense difference array per chunk."""
     ctr, u, v, a, b, rect, box_lo, box_hi = geom
     lo = box_lo.min(axis=0) - 2.0 * cell
     nx, ny = (np.floor((box_hi.max(axis=0) - lo) / cell).astype(np.int64) + 3).tolist()
-    covered, redundant, runs = _scan_cells(
+    covered, redundant, runs = _kernels.scan_cells(
         ctr, u, v, a, b, rect, box_lo, box_hi, lo, float(cell), int(nx), int(ny), float(band)
     )
     return covered, lo, redundant, runs
@@ -484,7 +354,7 @@ class _Pieces:
     (`_WORKERS` >= 2), or at once in the caller's thread; ``submit`` returns a future.
 
     Why: shapely releases the GIL inside GEOS, so a union overlaps the caller's numpy and
-    numba work on a second core; every piece's result is what running it in turn gives.
+    compiled work on a second core; every piece's result is what running it in turn gives.
     """
 
     def __enter__(self) -> _Pieces:
@@ -519,7 +389,9 @@ def _boundary_covered(
 
     A candidate test only: marking is sequential, so two duplicates are never both marked,
     and `union_footprints` checks every marked footprint against the union of the rest.
-    ``geom``: the footprints' `_footprint_geometry` when the caller has it.
+    ``geom``: the footprints' `_footprint_geometry` when the caller has it. The loop per
+    footprint, edge and sample is compiled (`kernels/self_occupancy.pyx`, `boundary_kernel`)
+    and releases the GIL, so the strips' merge on `_Pieces`' thread keeps running beside it.
     """
     n = corners.shape[0]
     if n == 0:
@@ -543,7 +415,7 @@ def _boundary_covered(
     keys_a, owners_a = keys_a[order], owners_a[order]
     uniq = np.unique(keys_a)  # sparse: a map spread over kilometres has few occupied cells
     start = np.searchsorted(keys_a, np.append(uniq, uniq[-1] + 1))
-    return _boundary_kernel(
+    return _kernels.boundary_kernel(
         ctr,
         u,
         v,
@@ -563,75 +435,6 @@ def _boundary_covered(
         _SAMPLE_M,
         _PUSH_M,
     )
-
-
-@njit(cache=True, nogil=True)
-def _boundary_kernel(
-    ctr, u, v, a, b, rect, covered, lo, cell, hlo, hcell, hnx, hny, keys, start, items, step, push
-):
-    """`_boundary_covered`'s loop, compiled: per footprint, per edge, per sample."""
-    n = ctr.shape[0]
-    ny, nx = covered.shape
-    marked = np.zeros(n, dtype=np.bool_)
-    # corners at centre + su a u + sv b v, counter-clockwise, and their outward directions
-    sgn_u = np.array([1.0, -1.0, -1.0, 1.0])
-    sgn_v = np.array([1.0, 1.0, -1.0, -1.0])
-    for f in range(n):
-        if not rect[f]:
-            continue
-        inside = True
-        for e in range(4):
-            e1 = (e + 1) % 4
-            x0 = ctr[f, 0] + sgn_u[e] * a[f] * u[f, 0] + sgn_v[e] * b[f] * v[f, 0]
-            y0 = ctr[f, 1] + sgn_u[e] * a[f] * u[f, 1] + sgn_v[e] * b[f] * v[f, 1]
-            x1 = ctr[f, 0] + sgn_u[e1] * a[f] * u[f, 0] + sgn_v[e1] * b[f] * v[f, 0]
-            y1 = ctr[f, 1] + sgn_u[e1] * a[f] * u[f, 1] + sgn_v[e1] * b[f] * v[f, 1]
-            # the edge's outward normal is the axis whose sign both its corners share
-            if sgn_u[e] == sgn_u[e1]:
-                ox, oy = sgn_u[e] * u[f, 0], sgn_u[e] * u[f, 1]
-            else:
-                ox, oy = sgn_v[e] * v[f, 0], sgn_v[e] * v[f, 1]
-            ns = max(2, int(np.ceil(np.hypot(x1 - x0, y1 - y0) / step)) + 1)
-            for k in range(ns):
-                t = k / (ns - 1)
-                qx = x0 + t * (x1 - x0) + push * ox
-                qy = y0 + t * (y1 - y0) + push * oy
-                if k == 0 or k == ns - 1:  # a corner: push out along the other axis too
-                    cx, cy = qx - ctr[f, 0], qy - ctr[f, 1]
-                    if sgn_u[e] == sgn_u[e1]:
-                        s = 1.0 if cx * v[f, 0] + cy * v[f, 1] > 0 else -1.0
-                        qx, qy = qx + push * s * v[f, 0], qy + push * s * v[f, 1]
-                    else:
-                        s = 1.0 if cx * u[f, 0] + cy * u[f, 1] > 0 else -1.0
-                        qx, qy = qx + push * s * u[f, 0], qy + push * s * u[f, 1]
-                ci = int(np.floor((qx - lo[0]) / cell))
-                ri = int(np.floor((qy - lo[1]) / cell))
-                if 0 <= ri < ny and 0 <= ci < nx and covered[ri, ci]:
-                    continue
-                hi = int(np.floor((qx - hlo[0]) / hcell))
-                hj = int(np.floor((qy - hlo[1]) / hcell))
-                found = False
-                h = hi * hny + hj
-                at = np.searchsorted(keys, h)
-                if 0 <= hi < hnx and 0 <= hj < hny and at < keys.size and keys[at] == h:
-                    for m in range(start[at], start[at + 1]):
-                        g = items[m]
-                        if g == f or marked[g] or not rect[g]:
-                            continue
-                        ex, ey = qx - ctr[g, 0], qy - ctr[g, 1]
-                        if (
-                            abs(ex * u[g, 0] + ey * u[g, 1]) < a[g]
-                            and abs(ex * v[g, 0] + ey * v[g, 1]) < b[g]
-                        ):
-                            found = True
-                            break
-                if not found:
-                    inside = False
-                    break
-            if not inside:
-                break
-        marked[f] = inside
-    return marked
 
 
 def fill_small_holes(geom: BaseGeometry, min_area: float) -> BaseGeometry:

@@ -5,7 +5,9 @@ every start for a few nearest-sample queries on wall and boundary samples. The s
 spread along lines at millimetre to centimetre spacing, where a grid of buckets is as fast as
 a k-d tree, and a ring search over the buckets is exact: after ring ``r`` around the query's
 bucket, every point not yet seen is at least ``r`` buckets away. Buckets of 5 cm suit the
-metrics' queries, which lie within a tube width (~0.4 m, 8 rings) of the points.
+metrics' queries, which lie within a tube width (~0.4 m, 8 rings) of the points. The
+searches are compiled loops (`kernels/nearest.pyx`); tests/test_kernels_nearest.py holds them
+to a plain Python search bit for bit.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from proprioslam.kernels import nearest as _kernels
 
 __all__ = ["NearestPoints"]
 
@@ -73,7 +76,7 @@ class NearestPoints:
             raise ValueError("NearestPoints.query needs finite queries")
         if not max_distance > 0:
             raise ValueError(f"max_distance must be > 0, got {max_distance!r}")
-        return _query(q, float(max_distance), *self._args())
+        return _kernels.query(q, float(max_distance), *self._args())
 
     def index_range_within(
         self, queries: np.ndarray, radius: np.ndarray | float
@@ -84,77 +87,4 @@ class NearestPoints:
         r = np.broadcast_to(np.asarray(radius, dtype=float), (q.shape[0],)).copy()
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(r))):
             raise ValueError("NearestPoints.index_range_within needs finite input")
-        return _index_range(q, r, *self._args())
-
-
-@njit(cache=True)
-def _bucket_of(x, lo, bucket, n):
-    """Bucket index of coordinate ``x`` (may lie outside 0..n-1 for queries)."""
-    return int(np.floor((x - lo) / bucket)) if n > 0 else 0
-
-
-@njit(cache=True)
-def _query(q, max_distance, pts, order, start, lo, bucket, nx, ny):
-    m = q.shape[0]
-    dist = np.empty(m)
-    index = np.empty(m, dtype=np.int64)
-    for i in range(m):
-        qx, qy = q[i, 0], q[i, 1]
-        cx = _bucket_of(qx, lo[0], bucket, nx)
-        cy = _bucket_of(qy, lo[1], bucket, ny)
-        # rings that can hold buckets of the grid: from the grid's nearest to its farthest
-        r0 = max(0, -cx, cx - (nx - 1), -cy, cy - (ny - 1))
-        r_max = max(abs(cx), abs(cx - (nx - 1)), abs(cy), abs(cy - (ny - 1)))
-        if max_distance < np.inf:  # buckets beyond ring r lie at least r buckets away
-            r_max = min(r_max, int(max_distance / bucket) + 1)
-        best, best_j = np.inf, -1
-        for r in range(r0, r_max + 1):
-            for bx in range(max(cx - r, 0), min(cx + r, nx - 1) + 1):
-                edge_x = bx == cx - r or bx == cx + r
-                step = 1 if edge_x else 2 * r  # inside columns: only the ring's two rows
-                by = cy - r
-                while by <= cy + r:
-                    if 0 <= by < ny:
-                        k = bx * ny + by
-                        for s in range(start[k], start[k + 1]):
-                            j = order[s]
-                            dx, dy = pts[j, 0] - qx, pts[j, 1] - qy
-                            d2 = dx * dx + dy * dy
-                            if d2 < best or (d2 == best and j < best_j):
-                                best, best_j = d2, j
-                    by += step if step > 0 else 1
-            # every point in a farther ring is at least r buckets away
-            if best_j >= 0 and math.sqrt(best) <= r * bucket:
-                break
-        d = math.sqrt(best)
-        if best_j < 0 or d > max_distance:
-            dist[i], index[i] = np.inf, pts.shape[0]
-        else:
-            dist[i], index[i] = d, best_j
-    return dist, index
-
-
-@njit(cache=True)
-def _index_range(q, radius, pts, order, start, lo, bucket, nx, ny):
-    m = q.shape[0]
-    lo_idx = np.full(m, -1, dtype=np.int64)
-    hi_idx = np.full(m, -1, dtype=np.int64)
-    for i in range(m):
-        qx, qy, rad = q[i, 0], q[i, 1], radius[i]
-        r2 = rad * rad
-        bx0 = max(_bucket_of(qx - rad, lo[0], bucket, nx), 0)
-        bx1 = min(_bucket_of(qx + rad, lo[0], bucket, nx), nx - 1)
-        by0 = max(_bucket_of(qy - rad, lo[1], bucket, ny), 0)
-        by1 = min(_bucket_of(qy + rad, lo[1], bucket, ny), ny - 1)
-        for bx in range(bx0, bx1 + 1):
-            for by in range(by0, by1 + 1):
-                k = bx * ny + by
-                for s in range(start[k], start[k + 1]):
-                    j = order[s]
-                    dx, dy = pts[j, 0] - qx, pts[j, 1] - qy
-                    if dx * dx + dy * dy <= r2:
-                        if lo_idx[i] < 0 or j < lo_idx[i]:
-                            lo_idx[i] = j
-                        if j > hi_idx[i]:
-                            hi_idx[i] = j
-    return lo_idx, hi_idx
+        return _kernels.index_range(q, r, *self._args())
