@@ -12,7 +12,7 @@ conversions truncate as C does. Float division keeps Python's zero check except 
 """
 
 cimport cython
-from libc.math cimport INFINITY, ceil, fabs, floor, hypot
+from libc.math cimport INFINITY, ceil as _libm_ceil, fabs, floor as _libm_floor, hypot
 from libc.stdint cimport int32_t, int64_t
 
 import numpy as np
@@ -27,6 +27,13 @@ cdef inline double _pymin(double a, double b) noexcept nogil:
     """Python's ``min(a, b)``: b only if b < a."""
     return b if b < a else a
 
+
+# libm's floor and ceil called, not inlined: GCC inlines them for x86-64's baseline (no
+# rounding instruction) as a long dependent sequence; glibc's own pick SSE4.1's at load time
+cdef double (*floor)(double) noexcept nogil
+cdef double (*ceil)(double) noexcept nogil
+floor = _libm_floor
+ceil = _libm_ceil
 
 cdef inline Py_ssize_t _imax(Py_ssize_t a, Py_ssize_t b) noexcept nogil:
     return b if b > a else a
@@ -110,6 +117,7 @@ def line_interval(double cx, double cy, double ux, double uy, double vx, double 
     return xmin, xmax
 
 
+@cython.cdivision(True)  # every divisor is ``cell``, checked where numba would divide first
 def scan_cells(
     const double[:, ::1] ctr,
     const double[:, ::1] u,
@@ -150,6 +158,8 @@ def scan_cells(
         inner_v = b[f] - sv - margin
         if inner_u <= 0.0 or inner_v <= 0.0:
             continue
+        if cell == 0.0:  # the first division by ``cell`` of this pass
+            raise ZeroDivisionError("float division by zero")
         r0 = _imax(0, <Py_ssize_t>floor((box_lo[f, 1] - lo[1]) / cell) - 1)
         r1 = _imin(ny - 1, <Py_ssize_t>floor((box_hi[f, 1] - lo[1]) / cell) + 1)
         for r in range(r0, r1 + 1):
@@ -204,6 +214,8 @@ def scan_cells(
         grow = h + margin - band
         y_lo = box_lo[f, 1] - grow
         y_hi = box_hi[f, 1] + grow
+        if cell == 0.0:  # the first division by ``cell`` of this pass
+            raise ZeroDivisionError("float division by zero")
         r0 = _imax(0, <Py_ssize_t>ceil((y_lo - lo[1]) / cell - 0.5))
         r1 = <Py_ssize_t>floor((y_hi - lo[1]) / cell - 0.5)
         if r1 >= ny:  # reaches past the grid: cannot be proven inside
