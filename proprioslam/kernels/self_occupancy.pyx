@@ -6,9 +6,12 @@ the second thread keeps its core).
 
 The arithmetic is the one self_occupancy.py documents, in the same order; ``max``/``min`` are
 Python's (`_pymax`, `_pymin`: the first argument unless the second is greater / smaller, so a
-NaN second argument is ignored), floor/ceil/hypot/sqrt are libm's, and float -> int
-conversions truncate as C does. Float division keeps Python's zero check except in
-`_line_interval`, whose divisor is never zero (|axis| >= 1e-12 there, or NaN).
+NaN second argument is ignored), floor/ceil/hypot are libm's, and float -> int conversions
+truncate as C does (numba's too). Division by zero raises ZeroDivisionError where numba's
+would: Cython's per-division check in `boundary_kernel` (raised from its GIL-free loop);
+in `scan_cells`, whose every divisor is ``cell``, one check before each pass's first
+division; none in `_line_interval`, whose divisor is never zero (|axis| >= 1e-12, or NaN).
+tests/test_kernels_self_occupancy.py holds every kernel to a plain-Python transcription.
 """
 
 cimport cython
