@@ -1,10 +1,10 @@
 """Bench: CPU seconds of the `stable_poses`, `odometry` and `contour_matching` stages of
-`proprioslam map`, warm (numba loaded), in one process; and a bitwise fingerprint of what they
+`proprioslam map`, warm (modules loaded), in one process; and a bitwise fingerprint of what they
 produce.
 
 Why: issue 7 asks for these three stages to be cheaper with byte-identical outputs. Wall time
 on the shared 2-core machine moves with the other jobs, CPU time (``time.process_time``) far
-less; numba's one-time start-up is excluded by a first, untimed run. The stages are called as
+less; one-time start-up costs are excluded by a first, untimed run. The stages are called as
 `pipeline.run` calls them (the same functions, in the same order); each repeat starts from a
 fresh motion estimate, so the odometry replay never reuses checkpoints of an earlier repeat.
 
@@ -124,7 +124,7 @@ def main() -> None:
         raise SystemExit(f"error: no such log: {args.log}")
     cfg = MapConfig()
     run = read_run(args.log)
-    run_stages(run, cfg)  # warm-up: numba's kernels loaded, caches of first use filled
+    run_stages(run, cfg)  # warm-up: modules loaded, caches of first use filled
     times: dict[str, list[float]] = {s: [] for s in STAGES}
     out = None
     for _ in range(args.repeats):

@@ -351,9 +351,9 @@ def console_main() -> NoReturn:
     """The installed `proprioslam` command: `main`, then an exit without interpreter teardown.
 
     Every output is complete when a command returns (written to a temporary name, then
-    renamed), but a finished `map` still holds numba's and LLVM's state and the run's arrays,
-    and freeing them object by object cost 0.27-0.32 s of every map (bench/map_teardown.py,
-    outputs identical). So after flushing the streams and logging the process ends at once,
+    renamed), but a finished `map` still holds the run's arrays and hundreds of thousands of objects,
+    and freeing them one by one cost 0.27-0.32 s of every map when it used numba
+    (bench/map_teardown.py, outputs identical). So after flushing the streams and logging the process ends at once,
     with the command's exit code. In-process callers (tests, notebooks) use `main` itself.
     """
     code = main()
@@ -389,8 +389,8 @@ def map_command(
 
     from proprioslam.parallel import Background
 
-    # The log is read by a worker process while this one imports the estimator (numba,
-    # shapely: most of a second); the reading needs none of it. Its ground truth is read by
+    # The log is read by a worker process while this one imports the estimator (numpy,
+    # shapely, rich: ~0.4 s); the reading needs none of it. Its ground truth is read by
     # another worker that `run` starts while the estimator's first stages run here: it is
     # needed only once the map is evaluated.
     reader = Background(read_log_timed, log, allow_truncated)

@@ -1,8 +1,8 @@
 """Independent pieces of a map reconstruction on a second core: a forked worker process.
 
-Why a process and not a thread: most of the pipeline is numpy, numba and Python code that
+Why a process and not a thread: most of the pipeline is numpy, compiled-kernel and Python code that
 holds the GIL, so threads only overlap inside GEOS. A forked child starts with the parent's
-memory (the run's arrays, numba's compiled kernels) at no copying cost, computes one function
+memory (the run's arrays, every imported module) at no copying cost, computes one function
 and sends its value back through a pipe (pickled). On a 2-core machine this lets, e.g., the
 raw map's free space be merged while the contours are matched.
 
