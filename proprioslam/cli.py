@@ -351,10 +351,11 @@ def console_main() -> NoReturn:
     """The installed `proprioslam` command: `main`, then an exit without interpreter teardown.
 
     Every output is complete when a command returns (written to a temporary name, then
-    renamed), but a finished `map` still holds the run's arrays and hundreds of thousands of objects,
+    renamed), but a finished `map` still holds the run's arrays and many thousands of objects,
     and freeing them one by one cost 0.27-0.32 s of every map when it used numba
-    (bench/map_teardown.py, outputs identical). So after flushing the streams and logging the process ends at once,
-    with the command's exit code. In-process callers (tests, notebooks) use `main` itself.
+    (bench/map_teardown.py, outputs identical). So after flushing the streams and logging the
+    process ends at once, with the command's exit code. In-process callers (tests, notebooks)
+    use `main` itself.
     """
     code = main()
     logging = sys.modules.get("logging")

@@ -22,9 +22,9 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from proprioslam.kernels import stable_pose as _kernels
 
 from proprioslam.contour import ContourConfig, ContourError, Contours, extract_contours
+from proprioslam.kernels import stable_pose as _kernels
 
 __all__ = [
     "RestState",
