@@ -4,6 +4,13 @@ This is where the estimator's results meet the simulator's truth: the estimator'
 is the robot pose at its first sample, so every estimate is moved into the ground truth's world
 by the true robot pose at that time before maps are compared; trajectories are compared in
 their first-pose frames (DESIGN.md).
+
+Every map figure is given twice: in that frame (``free_space_iou_optimised``, ...), and after
+the least-squares SE(2) fit of the trajectory onto the truth that ``ate_rmse_se2_*_m`` uses
+(``free_space_iou_se2_optimised``, ...). The first counts every centimetre of drift since the
+start; the second forgives one rigid motion of the whole map, so it measures the map's shape
+(on 20 m runs a few centimetres of along-track drift, spread over the run, costs the first
+figure far more than the map's shape is wrong).
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ import numpy as np
 
 from proprioslam.evaluation.ground_truth import GroundTruth, read_ground_truth
 from proprioslam.evaluation.map_metrics import MapMetricsConfig, evaluate_maps, to_frame
-from proprioslam.evaluation.metrics import associate, evaluate_trajectory
+from proprioslam.evaluation.metrics import MetricsError, associate, ate, evaluate_trajectory
 from proprioslam.robot import footprint_corners, relative
 
 if TYPE_CHECKING:  # the pipeline imports this module lazily; no import cycle at run time
@@ -94,20 +101,44 @@ def evaluate_result(
     origin = associate(t[:1], gt.t, gt_robot).gt[0]
     if len(gt.walls) >= 2:
         body = footprint_corners(gt.segment_poses, robot.segment_length, robot.segment_width)
+        fit = _se2_fits(result, gt, gt_robot)
+        free_opt: list = []  # the optimised free space, fetched once, when its turn comes
+
+        def optimised(pose: np.ndarray):
+            if not free_opt:
+                free_opt.append(
+                    optimised_free_space()
+                    if optimised_free_space is not None
+                    else result.free_space_optimised
+                )
+            return to_frame(pose, free_opt[0]), to_frame(pose, points=result.contacts_optimised)
+
         maps = {
             "raw": (
                 to_frame(origin, result.free_space_raw),
                 to_frame(origin, points=result.contacts_raw),
             ),
-            "optimised": lambda: (  # last, and only when its turn comes
-                to_frame(
-                    origin,
-                    optimised_free_space()
-                    if optimised_free_space is not None
-                    else result.free_space_optimised,
-                ),
-                to_frame(origin, points=result.contacts_optimised),
-            ),
         }
+        if fit["raw"] is not None:
+            maps["se2_raw"] = (
+                to_frame(fit["raw"], result.free_space_raw),
+                to_frame(fit["raw"], points=result.contacts_raw),
+            )
+        maps["optimised"] = lambda: optimised(origin)  # after the others: it may still be merged
+        if fit["optimised"] is not None:
+            maps["se2_optimised"] = lambda: optimised(fit["optimised"])
         out.update(evaluate_maps(maps, gt.walls[0], gt.walls[1], body, cfg))
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
+
+
+def _se2_fits(result: Result, gt: GroundTruth, gt_robot: np.ndarray) -> dict[str, Any]:
+    """The rigid motion (estimator world -> truth world) of ``ate_rmse_se2_*_m`` for the raw
+    and the optimised trajectory; None for one that does not move."""
+    assoc = associate(result.run.t, gt.t, gt_robot)
+    fits: dict[str, Any] = {}
+    for name, traj in (("raw", result.trajectory_raw), ("optimised", result.trajectory_optimised)):
+        try:
+            fits[name] = ate(traj[assoc.index], assoc.gt, "se2").transform
+        except MetricsError:
+            fits[name] = None
+    return fits
