@@ -7,6 +7,10 @@ Runs the whole reconstruction (``proprioslam.pipeline.run``) on each log and pri
 optimised map figures against the log's ground truth, plus the time of the map stages. The
 "true nodes" column re-places the same stored footprints and contacts by the ground-truth
 node poses: what the map stage gives when the pose graph is exact (its own error budget).
+The "SE(2) fit" column is the optimised map after the rigid fit of ``ate_rmse_se2_*``
+(report key ``*_se2_optimised``): the map's shape, forgiving drift since the start. The last
+lines count the runs that reach issue 8's goal (IoU >= 0.85 and contact precision >= 0.9),
+in the first-pose frame and after the fit.
 """
 
 from __future__ import annotations
@@ -49,6 +53,16 @@ def true_node_metrics(res) -> dict[str, float]:
     return map_metrics(free, contacts, gt.walls[0], gt.walls[1], body).to_dict()
 
 
+def _f(value: float | None) -> str:
+    return "       -" if value is None else f"{value:8.4f}"
+
+
+def goal_met(row: dict, suffix: str) -> bool:
+    """Issue 8's goal for one run: free-space IoU >= 0.85 and contact precision >= 0.9."""
+    iou, precision = row.get(f"free_space_iou_{suffix}"), row.get(f"contact_precision_{suffix}")
+    return iou is not None and precision is not None and iou >= 0.85 and precision >= 0.9
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="+")
@@ -67,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in ("termination_error_raw_m", "termination_error_optimised_m"):
             row[k] = ev.get(k)
         for k in KEYS:
-            for est in ("raw", "optimised"):
+            for est in ("raw", "optimised", "se2_raw", "se2_optimised"):
                 row[f"{k}_{est}"] = ev.get(f"{k}_{est}")
         for k, v in true_node_metrics(res).items():
             row[f"{k}_true_nodes"] = v
@@ -77,13 +91,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{log}: {row['duration_s']:.0f} s, {row['n_contacts']} contacts")
         for k in KEYS:
             raw, opt, true = row[f"{k}_raw"], row[f"{k}_optimised"], row[f"{k}_true_nodes"]
-            print(f"  {k:22s} raw {raw:8.4f}  optimised {opt:8.4f}  true nodes {true:8.4f}")
+            fit = row[f"{k}_se2_optimised"]
+            print(
+                f"  {k:22s} raw {_f(raw)}  optimised {_f(opt)}  true nodes {_f(true)}"
+                f"  SE(2) fit {_f(fit)}"
+            )
         print(
             f"  termination error raw {row['termination_error_raw_m']:.3f} m, "
             f"optimised {row['termination_error_optimised_m']:.3f} m; "
             f"self-occupancy {row['timing_self_occupancy_s']} s, wall {row['wall_s']} s"
         )
         sys.stdout.flush()
+    for frame, suffix in (("first-pose frame", "optimised"), ("after SE(2) fit", "se2_optimised")):
+        met = sum(goal_met(r, suffix) for r in rows)
+        print(f"goal met ({frame}): {met}/{len(rows)}")
     if args.json:
         from proprioslam.atomic import atomic_write_text
 
