@@ -750,3 +750,7 @@ def info_command(log: Path, allow_truncated: bool) -> None:
     print("\n".join(lines))
     for warning in run.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+
+
+if __name__ == "__main__":  # python -m proprioslam.cli ...
+    console_main()
