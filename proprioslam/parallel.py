@@ -18,6 +18,7 @@ import os
 import pickle
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
@@ -106,7 +107,7 @@ class Background(Generic[T]):
         if inbox:
             in_read, in_write = os.pipe()
         parent = os.getpid()
-        pid = os.fork()
+        pid = _fork()
         if pid == 0:  # the child: compute, send, and end without running any cleanup
             try:
                 os.close(read_fd)
@@ -210,6 +211,38 @@ class Background(Generic[T]):
             self._value = value
         else:
             self._error = value
+
+
+def _fork() -> int:
+    """``os.fork()`` with a Ctrl-C that arrives during it held until it has returned.
+
+    Why: the fork runs Python code of its own (the ``os.register_at_fork`` handlers: logging
+    takes its module lock before the fork and releases it after). A KeyboardInterrupt raised
+    in one of them is swallowed ("Exception ignored") and can leave that lock taken, after
+    which the next thread to log, or to import a module that makes a logger (the PNG writer
+    importing PIL), waits forever: an interrupted `map` hung instead of exiting. The parent
+    gets the interrupt at the fork's return instead; the child leaves Ctrl-C to its parent.
+    """
+    held: list[int] = []
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is not None:  # None: a handler not set from Python; leave it alone
+            signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        pid = os.fork()
+    except BaseException:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        raise
+    if pid == 0:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return 0
+    if previous is not None:
+        signal.signal(signal.SIGINT, previous)
+        if held:
+            signal.raise_signal(signal.SIGINT)  # now, to the handler it was meant for
+    return pid
 
 
 def _die_with(parent: int) -> None:

@@ -83,6 +83,32 @@ def test_cancel_stops_a_long_job_at_once(monkeypatch):
         job.result()
 
 
+def test_an_interrupt_during_the_fork_is_raised_after_it(monkeypatch):
+    """Ctrl-C while os.fork runs its Python at-fork handlers (logging takes its lock there):
+    the fork completes, then the caller gets the KeyboardInterrupt (a swallowed interrupt in
+    a handler had left logging's lock taken, and a later map thread waited forever)."""
+    monkeypatch.setenv("PROPRIOSLAM_WORKERS", "2")
+    real_fork = os.fork
+    steps: list = []
+
+    def fork_interrupted():
+        signal.raise_signal(signal.SIGINT)  # arrives while the fork's own Python code runs
+        for i in range(10_000):  # that code: an interrupt is raised in it unless held
+            steps.append(i)
+        pid = real_fork()
+        if pid:
+            steps.append(("forked", pid))
+        return pid
+
+    monkeypatch.setattr(parallel.os, "fork", fork_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        Background(_pid_and, 1)
+    monkeypatch.undo()
+    assert len(steps) == 10_001 and steps[-1][0] == "forked"  # the fork was not cut short
+    os.waitpid(steps[-1][1], 0)  # the orphaned job's worker ends on its own
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_elapsed_is_the_work_time(workers):
     job = Background(time.sleep, 0.2)
     job.result()
@@ -211,7 +237,12 @@ def test_ctrl_c_during_map_leaves_no_worker_no_output_and_no_traceback(tmp_path,
         os.killpg(proc.pid, signal.SIGINT)
     except ProcessLookupError:  # already done: a fast machine
         pass
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:  # hung: end it, and say so
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail(f"map did not end within 120 s of a Ctrl-C at {delay_s} s")
     if proc.returncode == 0:  # it finished before the signal: nothing to check
         pytest.skip("the map finished before the interrupt")
     assert proc.returncode == 130
