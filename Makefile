@@ -8,7 +8,7 @@ DEMO_OUT ?= out/demo
 
 .PHONY: install kernels test lint format demo bench clean
 
-KERNELS := $(wildcard proprioslam/kernels/*.pyx)
+KERNELS := $(wildcard proprioslam/kernels/*.pyx proprioslam/kernels/*.pxd)
 
 # The compiled kernels are built by the editable install; a changed .pyx reinstalls.
 $(STAMP): pyproject.toml setup.py $(KERNELS)
