@@ -466,6 +466,9 @@ def summary_line(report: dict) -> str:
         parts.append(
             f"ATE {report['ate_rmse_raw_m']:.3f} -> {report['ate_rmse_optimised_m']:.3f} m"
         )
+    iou = [report.get(f"free_space_iou_{k}") for k in ("raw", "optimised", "se2_optimised")]
+    if None not in iou:
+        parts.append("free-space IoU {:.3f} -> {:.3f} (after SE(2) fit {:.3f})".format(*iou))
     return "; ".join(parts)
 
 
