@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from match_reference import closest_numpy as _closest_numpy
 from synthetic_postures import s_bend, snake_in_tube, straight
 
 from proprioslam.contour import extract_contours
@@ -40,28 +41,6 @@ def _arrays(a):
     u = seg / np.where(length > 0.0, length, np.inf)[..., None]
     arc = np.concatenate([np.zeros((a.shape[0], 1)), np.cumsum(length, 1)], 1)
     return u, arc, length
-
-
-def _closest_numpy(x, a, u, arc, length, s0, s1):
-    """Every segment at once, clamped to the piece, first minimum (finite queries only)."""
-    a0, start = a[:, :-1], arc[:, :-1]
-    lo = np.maximum(s0[:, None] - start, 0.0)
-    hi = np.minimum(s1[:, None] - start, length)
-    valid = (length > 0.0) & (hi >= lo)
-    rx = x[:, :, None, 0] - a0[:, None, :, 0]
-    ry = x[:, :, None, 1] - a0[:, None, :, 1]
-    proj = rx * u[:, None, :, 0] + ry * u[:, None, :, 1]
-    tau = np.minimum(np.maximum(proj, lo[:, None]), hi[:, None])
-    d2 = np.where(valid[:, None], rx * rx + ry * ry + tau * (tau - 2.0 * proj), np.inf)
-    best = np.argmin(d2, axis=-1)
-    tb = np.take_along_axis(tau, best[..., None], -1)[..., 0]
-    bi = np.arange(len(x))[:, None]
-    ub = u[bi, best]
-    return (
-        a0[bi, best] + tb[..., None] * ub,
-        start[bi, best] + tb,
-        np.stack([-ub[..., 1], ub[..., 0]], -1),
-    )
 
 
 def _closest_python(x, a, u, arc, length, s0, s1, rows=None):
