@@ -84,6 +84,12 @@ class MotionModelConfig:
     # all without the residual-scaled slip term above; with it, friction 0.1 gains nothing
     # (IoU 0.716 -> 0.695; session 4, issue 8's note)
     slip_reject_m: float = math.inf
+    # When reference points leave the pose fit, move the remaining ones' world positions so
+    # that the pose does not jump at the hand-over (their fit at the previous sample is the
+    # previous pose). Reference points creep ~0.5 mm per cycle relative to each other, and the
+    # jumps at hand-overs had one sign (the mask runs head to tail): +0.10 deg of heading and
+    # +3 mm per cycle on five friction-0.9 runs.
+    continuous_handover: bool = False
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)
@@ -189,7 +195,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     active = detect_reference_points(q, run.mask, cfg, variance=var)
     body = robot.joint_positions(q)  # (N, J, 2)
 
-    tr = _trace(t, body, active, cfg.max_average, cfg.slip_reject_m)
+    tr = _trace(t, body, active, cfg.max_average, cfg.slip_reject_m, cfg.continuous_handover)
     poses, gap = tr.poses, tr.gap
     any_active = np.flatnonzero(active.any(axis=1))
     n_warmup = int(any_active[0]) if any_active.size else len(t)
@@ -278,6 +284,7 @@ def _trace(
     active: np.ndarray,
     max_average: int,
     slip_reject_m: float = math.inf,
+    continuous_handover: bool = False,
 ) -> _Trace:
     """The sequential part: poses from established anchors, world positions for new ones.
 
@@ -309,6 +316,7 @@ def _trace(
         np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
         out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
         out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
+        bool(continuous_handover),
     )  # fmt: skip
     t = np.asarray(t, dtype=float)
     out.reference_points = [

@@ -168,9 +168,13 @@ def trace(
     int64_t[::1] n_anchors, double[::1] fit_rms, unsigned char[:, ::1] fit_set,
     int64_t[:, ::1] update_count, unsigned char[:, ::1] established_all,
     int64_t[::1] reanchored, int64_t[::1] ev_joint, int64_t[::1] ev_on, int64_t[::1] ev_off,
-    double[:, ::1] ev_xy,
+    double[:, ::1] ev_xy, bint continuous_handover=False,
 ):
-    """`_trace`'s loop over samples: fills the output arrays and the activation events."""
+    """`_trace`'s loop over samples: fills the output arrays and the activation events.
+
+    ``continuous_handover``: when reference points leave the fit, the remaining ones' world
+    positions are moved by the rigid motion that makes their fit at the previous sample equal
+    the previous pose (see `MotionModelConfig.continuous_handover`)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
     cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
@@ -208,6 +212,8 @@ def trace(
             fit_set[i, j] = est[j]
             k += est[j]
         n_anchors[i] = k
+        if continuous_handover and i > 0 and k >= 2 and n_anchors[i - 1] >= 2:
+            _hand_over(body, world, est, fit_set, poses, i, nj, k)
         if i == 0:
             px, py, th = 0.0, 0.0, 0.0
         elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
@@ -298,6 +304,53 @@ def trace(
         e = open_ev[j]
         if e >= 0:
             ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
+
+
+cdef void _hand_over(
+    const double[:, :, ::1] body, double[:, ::1] world, const unsigned char[::1] est,
+    const unsigned char[:, ::1] fit_set, const double[:, ::1] poses, Py_ssize_t i,
+    Py_ssize_t nj, int64_t k,
+) noexcept:
+    """If reference points of sample i-1's fit are not in sample i's, move the world positions
+    of sample i's fit set so that their fit to sample i-1's body is sample i-1's pose.
+
+    Why: reference points creep relative to each other by ~0.5 mm per gait cycle; when the
+    oldest leave, the fit snaps to the others and the pose jumps while the robot does not
+    move. The mask runs head to tail, so those jumps have one sign and add up to a heading
+    drift (+0.1 degrees per cycle at wall friction 0.9)."""
+    cdef Py_ssize_t j
+    cdef bint left = False
+    cdef double bx = 0.0, by = 0.0, wx = 0.0, wy = 0.0, sn = 0.0, cs = 0.0
+    cdef double ux, uy, vx, vy, tth, tx, ty, c, s, dth, dc, ds, qx, qy
+    for j in range(nj):
+        if fit_set[i - 1, j] and not est[j]:
+            left = True
+    if not left:
+        return
+    for j in range(nj):
+        if est[j]:
+            bx += body[i - 1, j, 0]
+            by += body[i - 1, j, 1]
+            wx += world[j, 0]
+            wy += world[j, 1]
+    bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
+    for j in range(nj):
+        if est[j]:
+            ux, uy = body[i - 1, j, 0] - bx, body[i - 1, j, 1] - by
+            vx, vy = world[j, 0] - wx, world[j, 1] - wy
+            sn += ux * vy - uy * vx
+            cs += ux * vx + uy * vy
+    tth = atan2(sn, cs)  # the fit T of the new set at sample i-1
+    c, s = cos(tth), sin(tth)
+    tx, ty = wx - (c * bx - s * by), wy - (s * bx + c * by)
+    # w' = P(T^-1(w)) = R(p_th - t_th) (w - t) + p
+    dth = poses[i - 1, 2] - tth
+    dc, ds = cos(dth), sin(dth)
+    for j in range(nj):
+        if est[j]:
+            qx, qy = world[j, 0] - tx, world[j, 1] - ty
+            world[j, 0] = dc * qx - ds * qy + poses[i - 1, 0]
+            world[j, 1] = ds * qx + dc * qy + poses[i - 1, 1]
 
 
 cdef inline void _rotated_jacobian(
