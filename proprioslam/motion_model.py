@@ -89,8 +89,8 @@ class MotionModelConfig:
     # previous pose). Reference points creep ~0.5 mm per cycle relative to each other, and the
     # jumps at hand-overs had one sign (the mask runs head to tail): +0.10 deg of heading and
     # +3 mm per cycle on five friction-0.9 runs. Off by default: on 30 runs at friction
-    # 0.3-0.9 it halves the raw termination error (mean 0.19-0.59 -> 0.07-0.20 m) and lowers the
-    # optimised ATE in every set (by 10-25 %), but the first-pose map figures move both ways
+    # 0.3-0.9 it halves the raw termination error (mean 0.18-0.59 -> 0.07-0.20 m) and lowers the
+    # optimised ATE in every set (by 9-26 %), but the first-pose map figures move both ways
     # per run (contact precision 0.51 -> 0.67 on one, 0.85 -> 0.51 on another; goal count
     # 15/30 either way; bench/results/motion_model_handover.json). The odometry covariance does
     # not model the moved positions (with it on, odometry NEES mean ~0.4-0.6 instead of ~0.9).
