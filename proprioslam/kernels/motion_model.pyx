@@ -162,6 +162,34 @@ def inv3(const double[:, ::1] h):
 
 
 @cython.cdivision(True)
+cdef inline void _fit(
+    const double[:, :, ::1] body, Py_ssize_t i, const double[:, ::1] world,
+    const unsigned char[::1] est, Py_ssize_t nj, int64_t k, double* px, double* py,
+    double* th,
+) noexcept:
+    """Least-squares SE(2) pose ``(px, py, th)`` carrying sample i's body points of the ``est``
+    joints onto their world positions (2-D Kabsch; ``k`` of them, k >= 2)."""
+    cdef Py_ssize_t j
+    cdef double bx = 0.0, by = 0.0, wx = 0.0, wy = 0.0, sn = 0.0, cs = 0.0
+    cdef double ux, uy, vx, vy, c, s
+    for j in range(nj):
+        if est[j]:
+            bx += body[i, j, 0]
+            by += body[i, j, 1]
+            wx += world[j, 0]
+            wy += world[j, 1]
+    bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
+    for j in range(nj):
+        if est[j]:
+            ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
+            vx, vy = world[j, 0] - wx, world[j, 1] - wy
+            sn += ux * vy - uy * vx
+            cs += ux * vx + uy * vy
+    th[0] = atan2(sn, cs)
+    c, s = cos(th[0]), sin(th[0])
+    px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
+
+
 def trace(
     const double[:, :, ::1] body, const unsigned char[:, ::1] active, Py_ssize_t max_average,
     double slip_reject, double[:, ::1] poses, unsigned char[::1] gap, unsigned char[::1] single,
@@ -186,8 +214,8 @@ def trace(
     cdef Py_ssize_t n_ev = 0, i, j, worst, e
     cdef int64_t k, n_est, cj
     cdef bint a, any_tent, est_dropped, fresh
-    cdef double px = 0.0, py = 0.0, th = 0.0, c, s, bx, by, wx, wy, sn, cs
-    cdef double ux, uy, vx, vy, r2, worst_e2, ex, ey, e2, gx, gy
+    cdef double px = 0.0, py = 0.0, th = 0.0, c, s
+    cdef double r2, worst_e2, ex, ey, e2, gx, gy
     cdef double reject2 = slip_reject * slip_reject
     for i in range(n):
         any_tent = False
@@ -218,24 +246,8 @@ def trace(
             px, py, th = 0.0, 0.0, 0.0
         elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
             while True:
-                bx = by = wx = wy = 0.0
-                for j in range(nj):
-                    if est[j]:
-                        bx += body[i, j, 0]
-                        by += body[i, j, 1]
-                        wx += world[j, 0]
-                        wy += world[j, 1]
-                bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
-                sn = cs = 0.0
-                for j in range(nj):
-                    if est[j]:
-                        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
-                        vx, vy = world[j, 0] - wx, world[j, 1] - wy
-                        sn += ux * vy - uy * vx
-                        cs += ux * vx + uy * vy
-                th = atan2(sn, cs)
+                _fit(body, i, world, est, nj, k, &px, &py, &th)
                 c, s = cos(th), sin(th)
-                px, py = wx - (c * bx - s * by), wy - (s * bx + c * by)
                 r2 = 0.0
                 worst, worst_e2 = -1, 0.0
                 for j in range(nj):
@@ -320,29 +332,13 @@ cdef void _hand_over(
     drift (+0.1 degrees per cycle at wall friction 0.9)."""
     cdef Py_ssize_t j
     cdef bint left = False
-    cdef double bx = 0.0, by = 0.0, wx = 0.0, wy = 0.0, sn = 0.0, cs = 0.0
-    cdef double ux, uy, vx, vy, tth, tx, ty, c, s, dth, dc, ds, qx, qy
+    cdef double tth, tx, ty, dth, dc, ds, qx, qy
     for j in range(nj):
         if fit_set[i - 1, j] and not est[j]:
             left = True
     if not left:
         return
-    for j in range(nj):
-        if est[j]:
-            bx += body[i - 1, j, 0]
-            by += body[i - 1, j, 1]
-            wx += world[j, 0]
-            wy += world[j, 1]
-    bx, by, wx, wy = bx / k, by / k, wx / k, wy / k
-    for j in range(nj):
-        if est[j]:
-            ux, uy = body[i - 1, j, 0] - bx, body[i - 1, j, 1] - by
-            vx, vy = world[j, 0] - wx, world[j, 1] - wy
-            sn += ux * vy - uy * vx
-            cs += ux * vx + uy * vy
-    tth = atan2(sn, cs)  # the fit T of the new set at sample i-1
-    c, s = cos(tth), sin(tth)
-    tx, ty = wx - (c * bx - s * by), wy - (s * bx + c * by)
+    _fit(body, i - 1, world, est, nj, k, &tx, &ty, &tth)  # the new set's fit at sample i-1
     # w' = P(T^-1(w)) = R(p_th - t_th) (w - t) + p
     dth = poses[i - 1, 2] - tth
     dc, ds = cos(dth), sin(dth)
