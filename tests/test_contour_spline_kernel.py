@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from spline_reference import pieces_numpy, system_numpy
 
 from proprioslam.contour import CubicSpline
 
@@ -22,32 +23,12 @@ class _NumpySpline:
         if n == 2 or (n == 3 and bc_type == "not-a-knot"):
             slopes = CubicSpline._low_order_slopes(x, h, delta, n)
         else:
-            a = np.zeros((n, n))
-            b = np.empty((n, flat.shape[1]))
-            i = np.arange(1, n - 1)
-            a[i, i - 1] = h[1:]
-            a[i, i] = 2.0 * (h[:-1] + h[1:])
-            a[i, i + 1] = h[:-1]
-            b[1:-1] = 3.0 * (h[1:, None] * delta[:-1] + h[:-1, None] * delta[1:])
-            if bc_type == "natural":
-                a[0, :2] = 2.0, 1.0
-                b[0] = 3.0 * delta[0]
-                a[-1, -2:] = 1.0, 2.0
-                b[-1] = 3.0 * delta[-1]
-            else:
-                d0 = h[0] + h[1]
-                a[0, :2] = h[1], d0
-                b[0] = ((h[0] + 2.0 * d0) * h[1] * delta[0] + h[0] ** 2 * delta[1]) / d0
-                d1 = h[-1] + h[-2]
-                a[-1, -2:] = d1, h[-2]
-                b[-1] = (h[-1] ** 2 * delta[-2] + (2.0 * d1 + h[-1]) * h[-2] * delta[-1]) / d1
+            natural = bc_type == "natural"
+            a, b, _ = system_numpy(h, flat, natural, (h[0] ** 2, h[-1] ** 2))
             slopes = np.linalg.solve(a, b)
-        t = (slopes[:-1] + slopes[1:] - 2.0 * delta) / h[:, None]
         self.x = x
         self._shape = y.shape[1:]
-        self._c = np.stack(
-            [t / h[:, None], (delta - slopes[:-1]) / h[:, None] - t, slopes[:-1], flat[:-1]]
-        )
+        self._c = pieces_numpy(h, flat, slopes, delta)
 
     def __call__(self, xi):
         xi = np.asarray(xi, dtype=float)
