@@ -965,6 +965,10 @@ def _refit_in_subspace(
     directions only, from the projected pose, gives the heading that fits the contours
     where the guess puts them along the tube.
     """
+    if bad.shape[1] >= 3:
+        # nothing is determined (poses far apart, overlap on a straight stretch): the
+        # projection already put every direction back at the guess
+        return np.array(xi, dtype=float)
     q, _ = np.linalg.qr(np.c_[bad, np.eye(3)])
     good = q[:, bad.shape[1] : 3]  # orthonormal complement of the degenerate directions
     z0 = good.T @ (xi - guess)

@@ -181,3 +181,20 @@ def test_refit_holds_the_degenerate_direction_and_fits_the_rest_better():
     np.testing.assert_allclose(rel, refit, atol=1e-6)
     rel_p, *_ = match_contours(a, b, guess, MatchConfig(refit_degenerate=False))
     np.testing.assert_allclose(rel_p, projected, atol=1e-6)
+
+
+def test_refit_with_every_direction_degenerate_keeps_the_projected_pose():
+    """Stable poses matched far apart (a long `max_match_span`) can leave no direction the
+    contours determine; the refit then has nothing to fit and keeps the projection (it used
+    to fail on an empty parameter vector)."""
+    tube = make_tube(16.0, lambda s: np.full_like(s, 1.0 / 15.0))
+    pa, pb = snake_in_tube(tube, ROBOT, 9.0), snake_in_tube(tube, ROBOT, 9.47)
+    a, b = extract_contours(pa.q, ROBOT), extract_contours(pb.q, ROBOT)
+    guess = relative(pa.pose, pb.pose) + np.array([0.05, -0.02, 0.01])
+    cfg = MatchConfig()
+    problem = _Problem(a.curves(), b.curves(), cfg.k, True)
+    projected, n = _remap_degenerate(guess + np.array([0.01, 0.01, 0.002]), guess, np.eye(3))
+    assert n == 3
+    np.testing.assert_allclose(projected, guess, atol=1e-15)
+    refit = _refit_in_subspace(problem, guess, projected, np.eye(3), cfg)
+    np.testing.assert_array_equal(refit, projected)
