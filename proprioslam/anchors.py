@@ -57,6 +57,11 @@ def neighbourhood_max(values: np.ndarray, k: int) -> np.ndarray:
     x = np.asarray(values, dtype=float)
     if k <= 0:
         return x.copy()
+    # a window wider than the body covers all of it from every joint: the same maxima, and no
+    # (N, J + 2k) padding for a huge k
+    k = min(k, max(x.shape[1] - 1, 0))
+    if k == 0:
+        return x.copy()
     padded = np.pad(x, ((0, 0), (k, k)), constant_values=-np.inf)
     return sliding_window_view(padded, 2 * k + 1, axis=1).max(axis=-1)
 

@@ -398,7 +398,8 @@ def map_command(
     from rich.console import Console
 
     from proprioslam.config import ConfigError, load_config
-    from proprioslam.pipeline import run, write_outputs
+    from proprioslam.pipeline import MapError, run, write_outputs
+    from proprioslam.pose_graph import PoseGraphError
     from proprioslam.runlog import LogError
 
     console = Console(stderr=True)
@@ -422,8 +423,10 @@ def map_command(
             result.timing_s["read_log"] = read_s
             status.update("writing outputs")
             write_outputs(result, out, force=force)
-    except (LogError, ConfigError, FileExistsError) as exc:
+    except (LogError, ConfigError, FileExistsError, MapError) as exc:
         fail(str(exc))
+    except PoseGraphError as exc:  # e.g. a config that leaves an edge without uncertainty
+        fail(f"cannot optimise the pose graph: {exc}")
     report = json.loads((out / "report.json").read_text())
     print(summary_line(report))
     print(f"wrote {out}/")

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +53,60 @@ class GraphConfig:
             )
 
 
+def _typed(value: Any, hint: Any) -> Any:
+    """``value`` as the field type ``hint`` wants it (JSON lists become tuples), or TypeError.
+
+    Why: a config file is typed by hand; a string where a number belongs must fail when the
+    config is read, in one line, not as a traceback in the middle of a run.
+    """
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _typed(value, inner)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise TypeError("a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_typed(v, args[0]) for v in value)
+        if len(value) != len(args):
+            raise TypeError(f"a list of {len(args)}")
+        return tuple(_typed(v, a) for v, a in zip(value, args, strict=True))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError("true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError("an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TypeError("a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise TypeError("a string")
+        return value
+    return value
+
+
+def _describe(hint: Any) -> str:
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in args:
+        (inner,) = [a for a in args if a is not type(None)]
+        return f"{_describe(inner)} or null"
+    if typing.get_origin(hint) is tuple:
+        return "a list of numbers" if args and args[-1] is not Ellipsis else "a list of lists"
+    return names.get(hint, str(hint))
+
+
+def _finite_or_inf(value: Any) -> bool:
+    return not (isinstance(value, float) and math.isnan(value))
+
+
 @dataclass
 class MapConfig:
     """Everything that tunes `proprioslam map`."""
@@ -85,8 +142,20 @@ class MapConfig:
             bad = sorted(set(values) - known)
             if bad:
                 raise ConfigError(f"unknown key(s) in [{name}]: {', '.join(bad)}")
+            hints = typing.get_type_hints(section_cls)
+            typed = {}
+            for key, value in values.items():
+                try:
+                    typed[key] = _typed(value, hints[key])
+                except TypeError:
+                    raise ConfigError(
+                        f"bad value in [{name}]: {key} must be {_describe(hints[key])}, "
+                        f"got {value!r}"
+                    ) from None
+                if not _finite_or_inf(typed[key]):
+                    raise ConfigError(f"bad value in [{name}]: {key} must not be NaN")
             try:
-                built[name] = section_cls(**values)
+                built[name] = section_cls(**typed)
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"bad value in [{name}]: {exc}") from None
         return cls(**built)

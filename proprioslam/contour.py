@@ -68,6 +68,13 @@ class ContourConfig:
 
     def __post_init__(self) -> None:
         # A config file's typo must fail when the config is read, in one line, not mid-run.
+        # Below 1 mm the dense polylines outgrow memory (1e-12 m asked for terabytes); above
+        # 0.5 m a 2-3 m contour is a handful of points.
+        if not 0.001 <= self.spacing_m <= 0.5:
+            raise ValueError(f"contour spacing_m must be 0.001-0.5 m, got {self.spacing_m!r}")
+        if self.body_samples_per_segment < 1:
+            n = self.body_samples_per_segment
+            raise ValueError(f"contour body_samples_per_segment must be >= 1, got {n}")
         for name, allowed in (
             ("apex", ("spline", "corners")),
             ("centre", ("inflections", "midpoints")),

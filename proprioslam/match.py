@@ -118,6 +118,13 @@ class MatchConfig:
     def __post_init__(self) -> None:
         if self.optimiser not in ("lsq", "nelder-mead"):
             raise ValueError(f"unknown match optimiser {self.optimiser!r}: 'lsq' or 'nelder-mead'")
+        for name in ("k", "lsq_max_nfev", "nm_max_fev"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"match {name} must be at least 1, got {getattr(self, name)}")
+        if self.k > 1000:
+            # a compared section is 1-3 m of contour at 2 cm spacing: more points per section
+            # only repeat those, and the cost grows with k (k = 10**6 ran for minutes)
+            raise ValueError(f"match k must be at most 1000, got {self.k}")
 
 
 @dataclass

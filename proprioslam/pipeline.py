@@ -42,6 +42,10 @@ from proprioslam.stable_pose import StablePose, detect_stable_poses
 Progress = Callable[[str], None]
 
 
+class MapError(ValueError):
+    """The run cannot be mapped as configured (e.g. no reference point ever); one line."""
+
+
 @dataclass
 class Result:
     """Everything one reconstruction produced, in the estimator's world frame."""
@@ -358,6 +362,17 @@ def run(
         truth_job = Background(ground_truth)
     with _stage(timing, "motion_model", progress):
         motion = estimate_motion(run_, cfg.motion_model)
+    if motion.n_reference_points == 0:
+        # without an anchor there is no odometry: every pose would be the first one, with no
+        # uncertainty, and the pose graph would fail on it
+        if truth_job is not None:
+            truth_job.cancel()
+        mm = cfg.motion_model
+        raise MapError(
+            "no reference points in the log: no joint was still (window variance < "
+            f"{mm.variance_threshold:g} rad^2 over {mm.window} samples, +-{mm.neighbourhood} "
+            f"joints) with its mask >= {mm.mask_threshold:g} for {mm.min_hold} samples"
+        )
     with _stage(timing, "stable_poses", progress):
         stable_poses = detect_stable_poses(run_, motion, cfg.stable_pose, cfg.contour)
     with _stage(timing, "odometry", progress):

@@ -33,6 +33,16 @@ def test_neighbourhood_max_truncates_at_the_ends() -> None:
     np.testing.assert_array_equal(neighbourhood_max(x, 0), x)
 
 
+def test_neighbourhood_wider_than_the_body_is_the_whole_body() -> None:
+    """Any k past the body's length gives every joint the maximum over all joints (a config
+    with a huge neighbourhood used to allocate N x (J + 2k) floats)."""
+    x = np.array([[5.0, 0.0, 0.0, 0.0, 7.0, 1.0, 0.0], [0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 3.0]])
+    whole = np.repeat(x.max(axis=1, keepdims=True), x.shape[1], axis=1)
+    for k in (6, 7, 10**9):
+        np.testing.assert_array_equal(neighbourhood_max(x, k), whole)
+    np.testing.assert_array_equal(neighbourhood_max(x[:, :1], 10**9), x[:, :1])
+
+
 def test_held_for_counts_consecutive_samples() -> None:
     c = np.array([1, 1, 1, 0, 1, 1, 1, 1, 0, 1], dtype=bool)[:, None]
     want = np.array([0, 0, 1, 0, 0, 0, 1, 1, 0, 0], dtype=bool)[:, None]
