@@ -121,6 +121,9 @@ class MatchConfig:
         for name in ("k", "lsq_max_nfev", "nm_max_fev"):
             if getattr(self, name) < 1:
                 raise ValueError(f"match {name} must be at least 1, got {getattr(self, name)}")
+        for name in ("correlation_length_m", "degenerate_sigma", "control_point_bend_rad"):
+            if not getattr(self, name) > 0:  # each divides; inf is allowed where it means "off"
+                raise ValueError(f"match {name} must be > 0, got {getattr(self, name)!r}")
         if self.k > 1000:
             # a compared section is 1-3 m of contour at 2 cm spacing: more points per section
             # only repeat those, and the cost grows with k (k = 10**6 ran for minutes)

@@ -35,6 +35,8 @@ class GridConfig:
             raise ValueError(f"grid resolution must be > 0, got {self.resolution!r}")
         if not (math.isfinite(self.padding) and self.padding >= 0):
             raise ValueError(f"grid padding must be >= 0, got {self.padding!r}")
+        if self.max_cells < 1:
+            raise ValueError(f"grid max_cells must be >= 1, got {self.max_cells!r}")
 
 
 @dataclass

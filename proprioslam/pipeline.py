@@ -447,9 +447,12 @@ def run(
                 place_self_occupancy(occ, node_opt), cfg.self_occupancy
             )
         with _stage(timing, "occupancy_grid", progress):
-            result.grid = build_grid(
-                result.free_space_optimised, place_contacts(contacts, node_opt), cfg.grid
-            )
+            try:
+                result.grid = build_grid(
+                    result.free_space_optimised, place_contacts(contacts, node_opt), cfg.grid
+                )
+            except ValueError as exc:  # a grid too large for max_cells: say it in one line
+                raise MapError(str(exc)) from None
     except BaseException:
         if result.pending_evaluation is not None:
             result.pending_evaluation.cancel()

@@ -84,7 +84,13 @@ def observation_samples(t: np.ndarray, interval_s: float) -> np.ndarray:
     t = np.asarray(t, dtype=float)
     if t.size == 0:
         return np.zeros(0, dtype=int)
-    ticks = t[0] + interval_s * np.arange(int(np.floor((t[-1] - t[0]) / interval_s)) + 1)
+    span = (t[-1] - t[0]) / interval_s
+    if span > 2 * t.size:
+        # more ticks than samples (1e-12 s asked for 10^14 ticks): sample i is the first at or
+        # after a tick when a tick falls in (t[i-1], t[i]], the same rule without the ticks
+        last_tick = np.floor((t - t[0]) / interval_s + 1e-9)
+        return np.flatnonzero(np.r_[True, np.diff(last_tick) > 0])
+    ticks = t[0] + interval_s * np.arange(int(np.floor(span)) + 1)
     idx = np.searchsorted(t, ticks - 1e-9 * interval_s, side="left")
     idx = idx[idx < t.size]
     return np.unique(idx)

@@ -69,6 +69,10 @@ def test_numbers_become_floats_and_lists_tuples_so_a_written_config_reads_back_e
         ("match", {"k": 0}, "k must be at least 1"),
         ("match", {"k": 10**6}, "k must be at most 1000"),
         ("match", {"lsq_max_nfev": 0}, "lsq_max_nfev must be at least 1"),
+        ("match", {"correlation_length_m": 0.0}, "correlation_length_m must be > 0"),
+        ("match", {"degenerate_sigma": 0.0}, "degenerate_sigma must be > 0"),
+        ("match", {"control_point_bend_rad": 0.0}, "control_point_bend_rad must be > 0"),
+        ("grid", {"max_cells": 0}, "max_cells must be >= 1"),
     ],
 )
 def test_a_value_out_of_range_is_refused_when_read(section: str, values: dict, says: str) -> None:
@@ -86,6 +90,13 @@ def test_a_config_that_finds_no_reference_point_is_a_map_error() -> None:
     graph used to fail on an edge without uncertainty, as a traceback)."""
     cfg = MapConfig.from_dict({"motion_model": {"mask_threshold": 2.0}})
     with pytest.raises(MapError, match="no reference points in the log"):
+        run(DEMO, cfg, evaluate=False)
+
+
+@needs_demo
+def test_a_grid_over_its_cell_limit_is_a_map_error() -> None:
+    cfg = MapConfig.from_dict({"grid": {"max_cells": 10}})
+    with pytest.raises(MapError, match="occupancy grid of .* exceeds 10 cells"):
         run(DEMO, cfg, evaluate=False)
 
 

@@ -40,6 +40,22 @@ def test_observation_samples_are_periodic():
     assert observation_samples(np.zeros(0), 0.5).size == 0
 
 
+@pytest.mark.parametrize("interval", [0.5, 0.0207, 0.003, 0.0005, 1e-6])
+def test_observation_samples_follow_the_tick_rule_at_any_interval(interval: float):
+    """Below the sample period the ticks outnumber the samples and are not built (a 1e-12 s
+    interval asked for 10^14 of them); the samples chosen are those the ticks would choose:
+    the first sample at or after each tick."""
+    t = np.cumsum(np.random.default_rng(0).uniform(0.001, 0.05, 2000))
+    ticks = t[0] + interval * np.arange(int(np.floor((t[-1] - t[0]) / interval)) + 1)
+    expected = np.unique(np.searchsorted(t, ticks - 1e-9 * interval))
+    np.testing.assert_array_equal(observation_samples(t, interval), expected[expected < t.size])
+
+
+def test_an_interval_far_below_the_sample_period_takes_every_sample():
+    t = np.arange(1000) / 48.0
+    np.testing.assert_array_equal(observation_samples(t, 1e-12), np.arange(1000))
+
+
 def test_nearest_node_in_time():
     t = np.arange(10.0)
     nodes = np.array([0, 4, 9])
