@@ -16,6 +16,14 @@ The estimator stages are run as ``pipeline.run`` runs them, without the maps; ``
 the whole ``pipeline.run`` instead and adds the map figures (IoU, contact precision, ATE).
 ``--set`` overrides a config value (e.g. ``--set match.max_rms_m=0.02``) to test a change.
 Ground truth is read here, by the bench, never by the estimator.
+
+The error budget (printed last, ``budget`` in the JSON) pools the runs: for the odometry
+edges, the accepted matches of span 1 and 2, and the optimised graph's edges between
+consecutive nodes, by how much bend the contours span, the signed error components in the
+first node's frame (mean, sd), the claimed sigma, and the mean normalised squared error of
+each component (``e_c^2 / C_cc``: 1 for an honest marginal). Why: a first-pose map is only as
+good as the heading the chain of edges accumulates, and the budget says which edges bring the
+bias and which the noise (e.g. odometry heading biased but precise, matches unbiased).
 """
 
 from __future__ import annotations
@@ -35,6 +43,8 @@ import numpy as np
 from proprioslam.atomic import atomic_write_text
 
 CHI2_3_99 = 11.345  # chi-square, 3 dof, 99%: beyond this a match is "wrong"
+# contour bend bins of the budget (rad of total turning over the two stable poses' centrelines)
+BEND_BINS = ((0.0, 0.1, "straight"), (0.1, 0.3, "gentle"), (0.3, 0.6, "bend"), (0.6, 99.0, "sharp"))
 
 
 def _nees(e: np.ndarray, cov: np.ndarray) -> float:
@@ -112,23 +122,39 @@ def analyse(log: str, cfg, full: bool) -> dict:
     origin = true[0]
     true_nodes = relative(origin, true[nodes])
 
-    # Odometry edges.
-    odo = []
+    # Odometry edges, and the optimised graph's edges between the same nodes.
+    stable_at = {int(sp.index): sp for sp in stable}
+
+    def node_bend(s0: int, s1: int) -> float:
+        # nodes that are not stable poses (first and last sample) have no contours
+        if s0 not in stable_at or s1 not in stable_at:
+            return float("nan")
+        a, b = stable_at[s0].contours.centre, stable_at[s1].contours.centre
+        return max(contour_bend(a), contour_bend(b))
+
+    odo, opt_edges = [], []
     for k in range(nodes.size - 1):
         s0, s1 = int(nodes[k]), int(nodes[k + 1])
         rel, cov = motion.odometry(s0, s1)
-        e = relative(relative(true[s0], true[s1]), rel)
+        t_rel = relative(true[s0], true[s1])
+        e = relative(t_rel, rel)
+        bend = node_bend(s0, s1)
         odo.append(
             {
                 "k": k,
-                "dist_m": float(np.hypot(*relative(true[s0], true[s1])[:2])),
+                "dist_m": float(np.hypot(*t_rel[:2])),
                 "err_xy_m": float(np.hypot(*e[:2])),
                 "err_theta_rad": float(e[2]),
                 "sigma_xy_m": float(np.sqrt(cov[0, 0] + cov[1, 1])),
                 "sigma_theta_rad": float(np.sqrt(cov[2, 2])),
                 "nees": _nees(e, cov),
+                "err": e.tolist(),
+                "sigma": np.sqrt(np.diag(cov)).tolist(),
+                "bend_rad": bend,
             }
         )
+        e_opt = relative(t_rel, relative(node_opt[k], node_opt[k + 1]))
+        opt_edges.append({"k": k, "err": e_opt.tolist(), "bend_rad": bend})
 
     # Match edges, with what the optimiser did with the accepted ones.
     res_by_keys: dict[tuple[int, int], object] = {}
@@ -158,6 +184,8 @@ def analyse(log: str, cfg, full: bool) -> dict:
             "sigma_xy_m": float(np.sqrt(m.cov[0, 0] + m.cov[1, 1])),
             "sigma_theta_rad": float(np.sqrt(m.cov[2, 2])),
             "nees": _nees(e, m.cov) if np.all(np.isfinite(e)) else float("nan"),
+            "err": e.tolist(),
+            "sigma": np.sqrt(np.diag(m.cov)).tolist(),
             "guess_nees_odometry": _nees(g, odo_cov),
             "rms_m": float(m.rms_m),
             "overlap_m": float(m.overlap_m),
@@ -205,6 +233,7 @@ def analyse(log: str, cfg, full: bool) -> dict:
         "termination_error_optimised_m": float(node_err(opt_nodes)[-1]),
         "odometry": odo,
         "matches": rows,
+        "optimised_edges": opt_edges,
     }
     for k in (
         "termination_error_raw_m",
@@ -219,6 +248,68 @@ def analyse(log: str, cfg, full: bool) -> dict:
         if k in ev:
             out[f"pipeline_{k}"] = float(ev[k])
     return out
+
+
+def _edge_stats(edges: list[dict]) -> dict:
+    """Mean, sd and claimed sigma of the signed error components, and e_c^2/C_cc means."""
+    e = np.array([r["err"] for r in edges], dtype=float).reshape(-1, 3)
+    out = {
+        "n": len(edges),
+        "mean": e.mean(axis=0).tolist(),
+        "sd": e.std(axis=0, ddof=1).tolist() if len(edges) > 1 else [float("nan")] * 3,
+    }
+    if edges and "sigma" in edges[0]:
+        sig = np.array([r["sigma"] for r in edges], dtype=float)
+        out["sigma_rms"] = np.sqrt(np.mean(sig**2, axis=0)).tolist()
+        out["normalised_sq_err"] = np.mean((e / sig) ** 2, axis=0).tolist()
+    return out
+
+
+def budget(results: list[dict]) -> dict:
+    """The runs' edges pooled by kind and contour bend (`_edge_stats` of each group)."""
+    kinds = {
+        "odometry": [o for r in results for o in r["odometry"]],
+        "match_span1": [
+            m for r in results for m in r["matches"] if m["accepted"] and m["span"] == 1
+        ],
+        "match_span2": [
+            m for r in results for m in r["matches"] if m["accepted"] and m["span"] == 2
+        ],
+        "optimised": [o for r in results for o in r["optimised_edges"]],
+    }
+    out: dict = {}
+    for kind, edges in kinds.items():
+        out[kind] = {"all": _edge_stats(edges)}
+        for lo, hi, name in BEND_BINS:
+            sel = [r for r in edges if lo <= r["bend_rad"] < hi]  # nan bends fall in none
+            if sel:
+                out[kind][name] = _edge_stats(sel)
+    return out
+
+
+def print_budget(b: dict) -> None:
+    print("error budget, pooled (x, y in mm; theta in mrad; first node's frame):")
+    print(
+        "  kind         bend      n |  mean x    y     th |  sd x    y     th "
+        "| sigma x   y     th | e^2/C x    y    th"
+    )
+    for kind, groups in b.items():
+        for name, g in groups.items():
+            m = np.array(g["mean"]) * 1e3
+            sd = np.array(g["sd"]) * 1e3
+            line = (
+                f"  {kind:12s} {name:8s} {g['n']:4d} | {m[0]:6.2f} {m[1]:5.2f} {m[2]:6.2f} "
+                f"| {sd[0]:5.1f} {sd[1]:5.1f} {sd[2]:5.2f}"
+            )
+            if "sigma_rms" in g:
+                sig = np.array(g["sigma_rms"]) * 1e3
+                z = g["normalised_sq_err"]
+                line += (
+                    f" | {sig[0]:6.1f} {sig[1]:5.1f} {sig[2]:5.2f} "
+                    f"| {z[0]:6.2f} {z[1]:5.2f} {z[2]:5.2f}"
+                )
+            print(line)
+    sys.stdout.flush()
 
 
 def _median(v: list[float]) -> float | None:
@@ -287,11 +378,14 @@ def main(argv: list[str] | None = None) -> int:
         r = analyse(log, cfg, args.full)
         print_table(r, args.verbose)
         results.append(r)
+    pooled = budget(results)
+    print_budget(pooled)
     doc = {
         "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus (shared)",
         "command": " ".join(["bench/estimator_quality.py"] + (argv or sys.argv[1:])),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "overrides": args.set,
+        "budget": pooled,
         "runs": results,
     }
     out = Path(args.json)
