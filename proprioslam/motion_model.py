@@ -88,13 +88,18 @@ class MotionModelConfig:
     # that the pose does not jump at the hand-over (their fit at the previous sample is the
     # previous pose). Reference points creep ~0.5 mm per cycle relative to each other, and the
     # jumps at hand-overs had one sign (the mask runs head to tail): +0.10 deg of heading and
-    # +3 mm per cycle on five friction-0.9 runs. Off by default: on 30 runs at friction
-    # 0.3-0.9 it halves the raw termination error (mean 0.18-0.59 -> 0.07-0.20 m) and lowers the
-    # optimised ATE in every set (by 9-26 %), but the first-pose map figures move both ways
-    # per run (contact precision 0.51 -> 0.67 on one, 0.85 -> 0.51 on another; goal count
-    # 15/30 either way; bench/results/motion_model_handover.json). The odometry covariance does
-    # not model the moved positions (with it on, odometry NEES mean ~0.4-0.6 instead of ~0.9).
-    continuous_handover: bool = False
+    # +3 mm per cycle on five friction-0.9 runs (with it: -0.04 deg, +0.7 mm). On since
+    # session 7, with the joint noise estimated from second differences (estimate_joint_noise):
+    # alone it left the first-pose map figures mixed (session 6, 30 runs,
+    # bench/results/motion_model_handover.json), because the odometry's heading was claimed
+    # 4x too uncertain for the graph to use it; with an honest heading the graph does, and the
+    # hand-over bias then matters. On ten 20 m runs at friction 0.9 optimised ATE 0.050 ->
+    # 0.032 m, IoU 0.855 -> 0.892, contact precision 0.769 -> 0.824 (session 7's note).
+    # Known limitation: the covariance does not model the moved positions. Where the joint
+    # noise dominates it is then too small (synthetic concertina, white noise only: pose NEES
+    # mean 5.3 with it, 2.4 without); on the simulated runs slip dominates (odometry NEES
+    # median 3.0-4.2 per run).
+    continuous_handover: bool = True
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)
@@ -239,19 +244,24 @@ def slip_sigma(fit_rms: np.ndarray, cfg: MotionModelConfig) -> float:
 def estimate_joint_noise(
     q: np.ndarray, active: np.ndarray, cfg: MotionModelConfig, variance: np.ndarray | None = None
 ) -> float:
-    """Joint-angle noise from the windowed variance of anchored (still) joints, rad.
+    """White joint-angle noise from the second differences of anchored joints, rad.
 
-    A still joint's window variance is the sensor noise (times (W-1)/W); anchors that creep make
-    this an overestimate, which errs on the safe side. ``variance``: `window_variance` of ``q``
-    under ``cfg`` when the caller has it.
+    ``q[i+1] - 2 q[i] + q[i-1]`` of white noise has variance ``6 sigma^2``, while the slow
+    motion an anchored joint still makes (a servo settling, a body that gives a little: up to
+    the anchor test's variance threshold) hardly enters it at 48 Hz. The window variance used
+    before took that motion for noise: 1.5 mrad on simulated runs whose sensors are exact
+    (second differences: 0.14 mrad), which made the odometry's heading 4x too uncertain
+    (per-edge heading error 1.0-1.9 mrad against a claimed 9-10 mrad on ten 20 m runs;
+    bench/estimator_quality.py). Samples count where the joint is a reference point at all
+    three. ``variance`` is accepted for the caller's convenience and not needed.
     """
-    if not active.any():
+    del variance  # the estimate does not use the window variance (see above)
+    q = np.asarray(q, dtype=float)
+    still = active[:-2] & active[1:-1] & active[2:]
+    if not still.any():
         return cfg.joint_noise_floor_rad
-    if variance is None:
-        variance = window_variance(q, cfg.window, centred=cfg.centred_window)
-    var = variance[active]
-    w = cfg.window
-    return max(math.sqrt(float(np.mean(var)) * w / (w - 1)), cfg.joint_noise_floor_rad)
+    d2 = q[2:] - 2.0 * q[1:-1] + q[:-2]
+    return max(math.sqrt(float(np.mean(d2[still] ** 2)) / 6.0), cfg.joint_noise_floor_rad)
 
 
 # ----------------------------------------------------------------------------- estimate

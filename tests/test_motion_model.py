@@ -165,6 +165,24 @@ def test_joint_noise_is_estimated_from_still_joints() -> None:
     )
 
 
+def test_slow_motion_of_anchored_joints_is_not_taken_for_noise() -> None:
+    """Anchored joints still move a little (within the anchor test's variance threshold); the
+    noise estimate must see the white noise only. A 3 mrad drift over 2 s with 0.2 mrad of
+    white noise: the estimate is 0.2 mrad (the window variance would have said ~2 mrad), and
+    without the noise it is the floor."""
+    t = np.arange(960) / 48.0
+    rng = np.random.default_rng(3)
+    drift = 0.003 * np.sin(2 * np.pi * t / 2.0)[:, None] * np.ones((1, 5))
+    active = np.ones(drift.shape, dtype=bool)
+    cfg = MotionModelConfig(joint_noise_floor_rad=1e-6)
+    noisy = drift + rng.normal(0.0, 2e-4, drift.shape)
+    assert estimate_joint_noise(noisy, active, cfg) == pytest.approx(2e-4, rel=0.05)
+    assert estimate_joint_noise(drift, active, cfg) < 2e-5  # the drift alone: ~1e-5
+    active[:, 2] = False  # only samples where the joint is anchored count
+    noisy[:, 2] += rng.normal(0.0, 0.01, len(t))
+    assert estimate_joint_noise(noisy, active, cfg) == pytest.approx(2e-4, rel=0.05)
+
+
 def _noise_study(curvature: float, draws: int, cycles: int) -> dict[float, dict]:
     out = {}
     for deg in (0.1, 0.5, 1.0):
@@ -174,7 +192,11 @@ def _noise_study(curvature: float, draws: int, cycles: int) -> dict[float, dict]
             s = make_concertina(
                 cycles=cycles, curvature=curvature, noise_rad=sigma, seed=9, noise_seed=50 + d
             )
-            est = estimate_motion(s.run, MotionModelConfig(slip_sigma_m=0.0))
+            # the covariance models the pose fits, not the continuous hand-over's moved world
+            # positions: with it on, this study's pose NEES mean is ~5.3 instead of ~2.4-3
+            # (a known limitation, see MotionModelConfig.continuous_handover)
+            cfg = MotionModelConfig(slip_sigma_m=0.0, continuous_handover=False)
+            est = estimate_motion(s.run, cfg)
             n = len(est.t)
             e = _pose_error(est.poses[-1], s.true_poses[-1])
             cov = est.pose_covariance(n - 1)

@@ -6,6 +6,10 @@ bit for bit.
 bundled log (`motion_model_golden.npz`'s inputs): odometry with covariance between consecutive
 nodes every 37 samples, for the default config and one with fixed noise, short averaging and
 frequent checkpoints. Only how the same additions are scheduled may change, never their order.
+
+The joint-noise estimate has changed since (second differences instead of the window
+variance); the "default" case pins the noise the code then estimated, computed here the old
+way, because what is held bit for bit is the covariance replay, not the estimate.
 """
 
 from __future__ import annotations
@@ -16,13 +20,26 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from proprioslam.anchors import detect_reference_points, window_variance
 from proprioslam.motion_model import MotionModelConfig, estimate_motion
 from proprioslam.robot import RobotModel
 
 DATA = Path(__file__).parent / "data"
+
+
+def _window_noise_estimate(g: np.lib.npyio.NpzFile, cfg: MotionModelConfig) -> float:
+    """The joint noise as 12a25eb estimated it: windowed variance of anchored joints."""
+    var = window_variance(g["measured"], cfg.window, centred=cfg.centred_window)
+    active = detect_reference_points(g["measured"], g["mask"], cfg, variance=var)
+    w = cfg.window
+    return max(float(np.sqrt(float(np.mean(var[active])) * w / (w - 1))), cfg.joint_noise_floor_rad)
+
+
 CONFIGS = {
-    "default": MotionModelConfig(),
-    "fixed": MotionModelConfig(joint_noise_rad=0.002, checkpoint_every=64, max_average=8),
+    "default": None,  # the defaults then: estimated joint noise, no continuous hand-over
+    "fixed": MotionModelConfig(
+        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, continuous_handover=False
+    ),
 }
 
 
@@ -31,7 +48,10 @@ def test_odometry_equals_the_pre_speed_work_numbers_bitwise(name: str) -> None:
     g = np.load(DATA / "motion_model_golden.npz")
     ref = np.load(DATA / "motion_model_odometry_bits.npz")
     run = SimpleNamespace(t=g["t"], measured=g["measured"], mask=g["mask"], robot=RobotModel())
-    m = estimate_motion(run, CONFIGS[name])
+    cfg = CONFIGS[name] or MotionModelConfig(
+        joint_noise_rad=_window_noise_estimate(g, MotionModelConfig()), continuous_handover=False
+    )
+    m = estimate_motion(run, cfg)
     nodes = ref[f"{name}_nodes"]
     for k, (a, b) in enumerate(zip(nodes[:-1], nodes[1:], strict=True)):
         rel, cov = m.odometry(int(a), int(b))

@@ -5,11 +5,14 @@ measured angles, mask) and what the pure-Python `_trace` / covariance replay (co
 before the numba kernels) computed from them for two configurations: poses, fit residuals,
 anchor flags, reference points, odometry with covariance for five spans and pose covariances at
 five samples. The kernels only change how the same arithmetic is scheduled, so the numbers must
-agree to rounding.
+agree to rounding. The joint-noise estimate has changed since (second differences, not the
+window variance): the "default" case is given the noise that code estimated (``sigma``), so
+what is compared is the trace and the covariance replay.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -28,6 +31,7 @@ CONFIGS = {
         neighbourhood=4,
         slip_reject_m=math.inf,
         slip_sigma_per_fit_residual=0.0,
+        continuous_handover=False,
     ),
     "fixed": MotionModelConfig(
         joint_noise_rad=0.002,
@@ -37,6 +41,7 @@ CONFIGS = {
         neighbourhood=4,
         slip_reject_m=math.inf,
         slip_sigma_per_fit_residual=0.0,
+        continuous_handover=False,
     ),
 }
 
@@ -52,7 +57,10 @@ def test_trace_and_covariance_match_the_python_implementation(golden, name: str)
     run = SimpleNamespace(
         t=golden["t"], measured=golden["measured"], mask=golden["mask"], robot=RobotModel()
     )
-    m = estimate_motion(run, CONFIGS[name])
+    cfg = CONFIGS[name]
+    if cfg.joint_noise_rad is None:
+        cfg = dataclasses.replace(cfg, joint_noise_rad=float(g["sigma"]))
+    m = estimate_motion(run, cfg)
     np.testing.assert_allclose(m.poses, g["poses"], rtol=0, atol=1e-11)
     np.testing.assert_allclose(m.fit_rms, g["fit_rms"], rtol=0, atol=1e-12)
     for key in ("established", "gap", "single", "n_anchors"):

@@ -55,9 +55,9 @@ def test_agreeing_reference_points_leave_without_any_change():
     assert np.abs(on.poses - off.poses).max() < 1e-12
 
 
-def test_it_is_off_by_default_and_a_config_setting():
-    assert MotionModelConfig().continuous_handover is False
+def test_it_is_on_by_default_and_a_config_setting():
+    assert MotionModelConfig().continuous_handover is True
     cfg = MapConfig()
-    cfg.motion_model = dataclasses.replace(cfg.motion_model, continuous_handover=True)
+    cfg.motion_model = dataclasses.replace(cfg.motion_model, continuous_handover=False)
     back = MapConfig.from_dict(cfg.to_dict())
-    assert back.motion_model.continuous_handover is True
+    assert back.motion_model.continuous_handover is False
