@@ -95,10 +95,10 @@ class MotionModelConfig:
     # 4x too uncertain for the graph to use it; with an honest heading the graph does, and the
     # hand-over bias then matters. On ten 20 m runs at friction 0.9 optimised ATE 0.050 ->
     # 0.032 m, IoU 0.855 -> 0.892, contact precision 0.769 -> 0.824 (session 7's note).
-    # Known limitation: the covariance does not model the moved positions. Where the joint
-    # noise dominates it is then too small (synthetic concertina, white noise only: pose NEES
-    # mean 5.3 with it, 2.4 without); on the simulated runs slip dominates (odometry NEES
-    # median 3.0-4.2 per run).
+    # Known limitation: the covariance does not model the moved positions. With white joint
+    # noise alone it is then too small (synthetic concertina: pose NEES mean 5.3 with it, 2.4
+    # without); on simulated 20 m runs the odometry NEES median is 3.0-4.2 per run with exact
+    # sensors and 1.2-1.5 with 0.1 deg of joint noise (0.85 without the hand-over).
     continuous_handover: bool = True
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
