@@ -212,7 +212,7 @@ def test_a_bad_workers_setting_is_one_line_from_the_cli(monkeypatch, capsys, tmp
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.path.isfile(DEMO), reason="logs/demo.mcap not bundled")
-@pytest.mark.parametrize("delay_s", [0.15, 0.35, 0.55, 0.75, 0.95, 1.1])
+@pytest.mark.parametrize("delay_s", [0.15, 0.3, 0.45, 0.6, 0.75, 0.9])
 def test_ctrl_c_during_map_leaves_no_worker_no_output_and_no_traceback(tmp_path, delay_s):
     """SIGINT to the whole process group (a terminal's Ctrl-C) at some point of the map: exit
     130, nothing on stderr (not even from an import or a finaliser it stopped), every worker
