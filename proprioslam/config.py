@@ -103,10 +103,6 @@ def _describe(hint: Any) -> str:
     return names.get(hint, str(hint))
 
 
-def _finite_or_inf(value: Any) -> bool:
-    return not (isinstance(value, float) and math.isnan(value))
-
-
 @dataclass
 class MapConfig:
     """Everything that tunes `proprioslam map`."""
@@ -152,7 +148,7 @@ class MapConfig:
                         f"bad value in [{name}]: {key} must be {_describe(hints[key])}, "
                         f"got {value!r}"
                     ) from None
-                if not _finite_or_inf(typed[key]):
+                if isinstance(typed[key], float) and math.isnan(typed[key]):
                     raise ConfigError(f"bad value in [{name}]: {key} must not be NaN")
             try:
                 built[name] = section_cls(**typed)

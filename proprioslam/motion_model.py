@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from proprioslam.anchors import detect_reference_points, window_variance
+from proprioslam.anchors import detect_reference_points
 from proprioslam.kernels import motion_model as _kernels
 from proprioslam.robot import RobotModel, relative
 
@@ -201,8 +201,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
         raise ValueError(
             f"measured angles {q.shape} do not match {len(t)} samples x {robot.n_joints} joints"
         )
-    var = window_variance(q, cfg.window, centred=cfg.centred_window)  # used twice
-    active = detect_reference_points(q, run.mask, cfg, variance=var)
+    active = detect_reference_points(q, run.mask, cfg)
     body = robot.joint_positions(q)  # (N, J, 2)
 
     tr = _trace(t, body, active, cfg.max_average, cfg.slip_reject_m, cfg.continuous_handover)
@@ -213,7 +212,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
 
     sigma = cfg.joint_noise_rad
     if sigma is None:
-        sigma = estimate_joint_noise(q, active, cfg, variance=var)
+        sigma = estimate_joint_noise(q, active, cfg)
     slip = slip_sigma(tr.fit_rms, cfg)
     prop = _Propagator(t, tr, body, float(sigma), replace(cfg, slip_sigma_m=slip))
     prop.forward()
@@ -241,9 +240,7 @@ def slip_sigma(fit_rms: np.ndarray, cfg: MotionModelConfig) -> float:
     return max(float(cfg.slip_sigma_m), k * float(np.percentile(r, 90)))
 
 
-def estimate_joint_noise(
-    q: np.ndarray, active: np.ndarray, cfg: MotionModelConfig, variance: np.ndarray | None = None
-) -> float:
+def estimate_joint_noise(q: np.ndarray, active: np.ndarray, cfg: MotionModelConfig) -> float:
     """White joint-angle noise from the second differences of anchored joints, rad.
 
     ``q[i+1] - 2 q[i] + q[i-1]`` of white noise has variance ``6 sigma^2``, while the slow
@@ -253,9 +250,8 @@ def estimate_joint_noise(
     (second differences: 0.14 mrad), which made the odometry's heading 4x too uncertain
     (per-edge heading error 1.0-1.9 mrad against a claimed 9-10 mrad on ten 20 m runs;
     bench/estimator_quality.py). Samples count where the joint is a reference point at all
-    three. ``variance`` is accepted for the caller's convenience and not needed.
+    three.
     """
-    del variance  # the estimate does not use the window variance (see above)
     q = np.asarray(q, dtype=float)
     still = active[:-2] & active[1:-1] & active[2:]
     if not still.any():
