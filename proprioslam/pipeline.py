@@ -107,6 +107,10 @@ class Result:
             "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
             "n_reference_points": len(self.motion.reference_points),
             "n_gaps": int(self.motion.n_gaps),
+            # what the odometry's covariance was built with (estimated unless the config
+            # fixes them): the first thing to look at when its NEES is off
+            "joint_noise_rad": float(self.motion.joint_noise_rad),
+            "slip_sigma_m": float(self.motion.slip_sigma_m),
             "n_stable_poses": len(self.stable_poses),
             "n_nodes": int(self.node_samples.size),
             "n_matches": len(accepted),
