@@ -95,10 +95,9 @@ class MotionModelConfig:
     # 4x too uncertain for the graph to use it; with an honest heading the graph does, and the
     # hand-over bias then matters. On ten 20 m runs at friction 0.9 optimised ATE 0.050 ->
     # 0.032 m, IoU 0.855 -> 0.892, contact precision 0.769 -> 0.824 (session 7's note).
-    # Known limitation: the covariance does not model the moved positions. With white joint
-    # noise alone it is then too small (synthetic concertina: pose NEES mean 5.3 with it, 2.4
-    # without); on simulated 20 m runs the odometry NEES median is 3.0-4.2 per run with exact
-    # sensors and 1.2-1.5 with 0.1 deg of joint noise (0.85 without the hand-over).
+    # The covariance replay models the moved positions (`_hand_over_step` in the kernel):
+    # synthetic concertina, white joint noise only, pose NEES mean 2.30 with it (2.37 without;
+    # 5.3 before it was modelled); ten 20 m runs, odometry NEES median 2.0-3.9 per run.
     continuous_handover: bool = True
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
     gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
@@ -155,6 +154,7 @@ class MotionEstimate:
     n_anchors: np.ndarray  # (N,) continuing reference points used for the pose
     fit_rms: np.ndarray  # (N,) m, residual of the pose fit (nan with < 2 anchors): slip shows
     reanchored: np.ndarray  # (N,) int: reference points that slipped (left the fit) there
+    handed_over: np.ndarray  # (N,) bool: the continuous hand-over moved world positions there
     joint_noise_rad: float  # the joint-angle noise the covariance was propagated with
     slip_sigma_m: float  # the anchor-slip term it was propagated with (`slip_sigma`)
     n_warmup: int  # leading samples before the first reference point was active
@@ -220,6 +220,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
         t=t, poses=poses, active=active, established=tr.established,
         reference_points=tr.reference_points, gap=gap, n_gaps=n_gaps, single=tr.single,
         n_anchors=tr.n_anchors, fit_rms=tr.fit_rms, reanchored=tr.reanchored,
+        handed_over=tr.handed_over,
         joint_noise_rad=float(sigma), slip_sigma_m=slip, n_warmup=n_warmup, config=cfg,
         _propagator=prop,
     )  # fmt: skip
@@ -287,6 +288,7 @@ class _Trace:
     reference_points: list[ReferencePoint]
     active: np.ndarray  # (N, J) bool: the reference points the trace ran on
     reanchored: np.ndarray  # (N,) int: established points that slipped and left the fit
+    handed_over: np.ndarray  # (N,) bool: the continuous hand-over moved world positions here
 
 
 def _trace(
@@ -317,7 +319,7 @@ def _trace(
         n_anchors=np.zeros(n, dtype=np.int64), fit_rms=np.full(n, np.nan),
         fit_set=np.zeros((n, nj), dtype=bool), update_count=np.zeros((n, nj), dtype=np.int64),
         established=np.zeros((n, nj), dtype=bool), reference_points=[], active=active,
-        reanchored=np.zeros(n, dtype=np.int64),
+        reanchored=np.zeros(n, dtype=np.int64), handed_over=np.zeros(n, dtype=bool),
     )  # fmt: skip
     ev_joint = np.zeros(n_events, dtype=np.int64)
     ev_on = np.zeros(n_events, dtype=np.int64)
@@ -327,7 +329,7 @@ def _trace(
         np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
         out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
         out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
-        bool(continuous_handover),
+        bool(continuous_handover), out.handed_over,
     )  # fmt: skip
     t = np.asarray(t, dtype=float)
     out.reference_points = [
@@ -405,6 +407,9 @@ class _Propagator:
         self.skippable = (self.update_count.max(axis=1, initial=0) == 0) & (k_fit >= 2)
         self.skippable[:-1] &= k_fit[1:] >= 2
         self.skippable[-1] = False
+        # a hand-over's moved world positions are a step of their own (`_hand_over_step`)
+        self.handed_over = np.ascontiguousarray(trace.handed_over, dtype=np.bool_)
+        self.skippable &= ~self.handed_over
         first = np.flatnonzero(self.active.any(axis=1))
         self.n_warmup = int(first[0]) if first.size else len(t)
         self.middle = (self.body.shape[1] + 1) // 2  # n_segments // 2 for n - 1 joints
@@ -437,6 +442,7 @@ class _Propagator:
             _kernels.propagate(
                 cov, i, stop, self.t, self.poses, self.body, self.active, self.fit_set,
                 self.update_count, self.skippable, self.noise, self.n_warmup, self.middle,
+                self.handed_over if self.handed_over.any() else None,
             )  # fmt: skip
             i = stop
             if i % every == 0 and i not in self.checkpoints:

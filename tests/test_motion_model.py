@@ -187,16 +187,15 @@ def _noise_study(curvature: float, draws: int, cycles: int) -> dict[float, dict]
     out = {}
     for deg in (0.1, 0.5, 1.0):
         sigma = math.radians(deg)
-        errs, nees_pose, nees_odo, pred = [], [], [], []
+        errs, nees_pose, nees_odo, pred, handovers = [], [], [], [], []
         for d in range(draws):
             s = make_concertina(
                 cycles=cycles, curvature=curvature, noise_rad=sigma, seed=9, noise_seed=50 + d
             )
-            # the covariance models the pose fits, not the continuous hand-over's moved world
-            # positions: with it on, this study's pose NEES mean is ~5.3 instead of ~2.4-3
-            # (a known limitation, see MotionModelConfig.continuous_handover)
-            cfg = MotionModelConfig(slip_sigma_m=0.0, continuous_handover=False)
-            est = estimate_motion(s.run, cfg)
+            # the default continuous hand-over included: its moved world positions are part
+            # of the covariance replay (the pose NEES mean was ~5.3 before they were)
+            est = estimate_motion(s.run, MotionModelConfig(slip_sigma_m=0.0))
+            handovers.append(int(est.handed_over.sum()))
             n = len(est.t)
             e = _pose_error(est.poses[-1], s.true_poses[-1])
             cov = est.pose_covariance(n - 1)
@@ -212,6 +211,7 @@ def _noise_study(curvature: float, draws: int, cycles: int) -> dict[float, dict]
             "pred_rms": math.sqrt(np.mean(pred)),
             "nees_pose": np.array(nees_pose),
             "nees_odo": np.array(nees_odo),
+            "handovers": handovers,
         }
     return out
 
@@ -223,6 +223,7 @@ def _check_noise_study(study: dict[float, dict], p: float) -> None:
     assert 1.4 < rms[1.0] / rms[0.5] < 2.8
     for r in study.values():
         assert r["rms"] < 2.0 * r["pred_rms"]  # bounded by what the covariance predicts
+        assert min(r["handovers"]) > 0  # the study exercises the hand-over's covariance
     # consistency: the mean NEES over all draws is a chi-square(3 * draws) / draws variable
     for key in ("nees_pose", "nees_odo"):
         nees = np.concatenate([r[key] for r in study.values()])

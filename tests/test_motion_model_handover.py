@@ -46,6 +46,9 @@ def test_with_it_the_pose_is_continuous_at_the_hand_over():
     # before the hand-over nothing differs
     off = _trace(np.arange(N) / 48.0, body, active, max_average=24)
     assert np.array_equal(tr.poses[:LEAVE], off.poses[:LEAVE])
+    # the sample is marked, for the covariance replay; without the option nothing is
+    assert np.flatnonzero(tr.handed_over).tolist() == [LEAVE]
+    assert not off.handed_over.any()
 
 
 def test_agreeing_reference_points_leave_without_any_change():

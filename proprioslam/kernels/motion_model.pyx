@@ -196,13 +196,14 @@ def trace(
     int64_t[::1] n_anchors, double[::1] fit_rms, unsigned char[:, ::1] fit_set,
     int64_t[:, ::1] update_count, unsigned char[:, ::1] established_all,
     int64_t[::1] reanchored, int64_t[::1] ev_joint, int64_t[::1] ev_on, int64_t[::1] ev_off,
-    double[:, ::1] ev_xy, bint continuous_handover=False,
+    double[:, ::1] ev_xy, bint continuous_handover=False, unsigned char[::1] handed_over=None,
 ):
     """`_trace`'s loop over samples: fills the output arrays and the activation events.
 
     ``continuous_handover``: when reference points leave the fit, the remaining ones' world
     positions are moved by the rigid motion that makes their fit at the previous sample equal
-    the previous pose (see `MotionModelConfig.continuous_handover`)."""
+    the previous pose (see `MotionModelConfig.continuous_handover`); ``handed_over``, if given,
+    is set at the samples where that happened (the covariance replay models them)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
     cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
@@ -241,7 +242,8 @@ def trace(
             k += est[j]
         n_anchors[i] = k
         if continuous_handover and i > 0 and k >= 2 and n_anchors[i - 1] >= 2:
-            _hand_over(body, world, est, fit_set, poses, i, nj, k)
+            if _hand_over(body, world, est, fit_set, poses, i, nj, k) and handed_over is not None:
+                handed_over[i] = True
         if i == 0:
             px, py, th = 0.0, 0.0, 0.0
         elif k >= 2:  # least-squares SE(2) fit of body onto world points (2-D Kabsch)
@@ -318,7 +320,7 @@ def trace(
             ev_xy[e, 0], ev_xy[e, 1] = world[j, 0], world[j, 1]
 
 
-cdef void _hand_over(
+cdef bint _hand_over(
     const double[:, :, ::1] body, double[:, ::1] world, const unsigned char[::1] est,
     const unsigned char[:, ::1] fit_set, const double[:, ::1] poses, Py_ssize_t i,
     Py_ssize_t nj, int64_t k,
@@ -337,7 +339,7 @@ cdef void _hand_over(
         if fit_set[i - 1, j] and not est[j]:
             left = True
     if not left:
-        return
+        return False
     _fit(body, i - 1, world, est, nj, k, &tx, &ty, &tth)  # the new set's fit at sample i-1
     # w' = P(T^-1(w)) = R(p_th - t_th) (w - t) + p
     dth = poses[i - 1, 2] - tth
@@ -347,6 +349,7 @@ cdef void _hand_over(
             qx, qy = world[j, 0] - tx, world[j, 1] - ty
             world[j, 0] = dc * qx - ds * qy + poses[i - 1, 0]
             world[j, 1] = ds * qx + dc * qy + poses[i - 1, 1]
+    return True
 
 
 cdef inline void _rotated_jacobian(
@@ -373,6 +376,175 @@ cdef inline void _rotated_jacobian(
         g1[q] = s * -dy + c * dx
 
 
+cdef void _apply_step(
+    double[:, ::1] cov, const Py_ssize_t[::1] rows, Py_ssize_t n_c, const double[:, ::1] m_rows,
+    const Py_ssize_t[::1] supp, Py_ssize_t n_s, const double[:, ::1] l_rows, Py_ssize_t nj,
+    double sigma2, double[:, ::1] mp, double[:, ::1] block,
+) noexcept:
+    """The state's rows ``rows[:n_c]`` become ``M x + L dq`` (M on the support ``supp[:n_s]``,
+    dq white with variance sigma2): their rows and columns of ``cov``, in place."""
+    cdef Py_ssize_t dim = cov.shape[0]
+    cdef Py_ssize_t aa, bb, col, q, x, r
+    cdef double w, v, s0, s1, s2, s3, z0, z1, z2, z3, acc, nz
+    # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
+    for aa in range(n_c):
+        for x in range(dim):
+            mp[aa, x] = 0.0
+    for aa in range(n_c):
+        for col in range(n_s):
+            q = supp[col]
+            w = m_rows[aa, q]
+            if w != 0.0:
+                for x in range(dim):
+                    mp[aa, x] += w * cov[q, x]
+    # Entry (a, b): the sum over the support of mp[a, q] m_rows[b, q], plus sigma^2 times
+    # the sum over joints of l_rows[a, q] l_rows[b, q], each in that order from 0; four
+    # entries of a row side by side (the same additions, four independent chains).
+    for aa in range(n_c):
+        bb = aa
+        while bb + 4 <= n_c:
+            s0 = s1 = s2 = s3 = 0.0
+            for col in range(n_s):
+                q = supp[col]
+                v = mp[aa, q]
+                s0 += v * m_rows[bb, q]
+                s1 += v * m_rows[bb + 1, q]
+                s2 += v * m_rows[bb + 2, q]
+                s3 += v * m_rows[bb + 3, q]
+            z0 = z1 = z2 = z3 = 0.0
+            for q in range(nj):
+                v = l_rows[aa, q]
+                z0 += v * l_rows[bb, q]
+                z1 += v * l_rows[bb + 1, q]
+                z2 += v * l_rows[bb + 2, q]
+                z3 += v * l_rows[bb + 3, q]
+            s0 += sigma2 * z0
+            s1 += sigma2 * z1
+            s2 += sigma2 * z2
+            s3 += sigma2 * z3
+            block[aa, bb] = s0
+            block[bb, aa] = s0
+            block[aa, bb + 1] = s1
+            block[bb + 1, aa] = s1
+            block[aa, bb + 2] = s2
+            block[bb + 2, aa] = s2
+            block[aa, bb + 3] = s3
+            block[bb + 3, aa] = s3
+            bb += 4
+        while bb < n_c:
+            acc = 0.0
+            for col in range(n_s):
+                q = supp[col]
+                acc += mp[aa, q] * m_rows[bb, q]
+            nz = 0.0
+            for q in range(nj):
+                nz += l_rows[aa, q] * l_rows[bb, q]
+            acc += sigma2 * nz
+            block[aa, bb] = acc
+            block[bb, aa] = acc
+            bb += 1
+    for aa in range(n_c):  # row and column of each changed state entry
+        r = rows[aa]
+        for x in range(dim):
+            v = mp[aa, x]
+            cov[r, x] = v
+            cov[x, r] = v
+    for aa in range(n_c):
+        for bb in range(n_c):
+            cov[rows[aa], rows[bb]] = block[aa, bb]
+
+
+cdef int _hand_over_step(
+    double[:, ::1] cov, Py_ssize_t i, const double[:, ::1] poses, const double[:, :, ::1] body,
+    const unsigned char[:, ::1] fit_set, Py_ssize_t middle, double sigma2,
+    double[:, ::1] m_rows, double[:, ::1] l_rows, Py_ssize_t[::1] rows, Py_ssize_t[::1] supp,
+    double[:, ::1] g, Py_ssize_t[::1] fit, double[::1] vx, double[::1] vy,
+    double[:, ::1] dp, double[:, ::1] dl, double[:, ::1] mp, double[:, ::1] block,
+) except -1:
+    """The continuous hand-over at sample ``i`` (`_hand_over` of the trace), to first order.
+
+    The remaining set R = fit_set[i] gets the world positions ``w' = P T^-1 (w)``, P the pose
+    of sample i-1 (the fit of its set S = fit_set[i-1] to sample i-1's body) and T the fit of
+    R to that body. So ``dw'_j = dw_j + G_j (dP - dT)`` with ``G_j = [I | perp(w_j - p)]``, and
+    dP and dT are both linear in the world positions and in sample i-1's joint noise (the same
+    dq in both: a hand-over with R = S changes nothing)."""
+    cdef Py_ssize_t nj = fit_set.shape[1]
+    cdef Py_ssize_t dim = cov.shape[0]
+    cdef Py_ssize_t j, r, f, k, aa, q, col, n_c, n_s, e, sample
+    cdef double th = poses[i - 1, 2]
+    cdef double c = cos(th), s = sin(th)
+    cdef double sign, h02, h12, h22, a0, a1, ux, uy
+    cdef double h[9]
+    cdef double hinv[9]
+    cdef const double* bi = &body[i - 1, 0, 0]
+    cdef double* g0 = &g[0, 0]
+    cdef double* g1 = &g[1, 0]
+    for aa in range(3):
+        for col in range(dim):
+            dp[aa, col] = 0.0
+        for q in range(nj):
+            dl[aa, q] = 0.0
+    for sample in range(i - 1, i + 1):  # + the fit of S (= dP), - the fit of R (= dT)
+        sign = 1.0 if sample == i - 1 else -1.0
+        k = 0
+        h02 = h12 = h22 = 0.0
+        for j in range(nj):
+            if fit_set[sample, j]:
+                fit[k] = j
+                vx[k] = -s * bi[2 * j] - c * bi[2 * j + 1]
+                vy[k] = c * bi[2 * j] - s * bi[2 * j + 1]
+                h02 += vx[k]
+                h12 += vy[k]
+                h22 += vx[k] * vx[k] + vy[k] * vy[k]
+                k += 1
+        h[0] = <double>k
+        h[1] = 0.0
+        h[2] = h02
+        h[3] = 0.0
+        h[4] = <double>k
+        h[5] = h12
+        h[6] = h02
+        h[7] = h12
+        h[8] = h22
+        _inverse_or_raise(h, hinv)
+        for f in range(k):
+            j = fit[f]
+            r = 6 + 2 * j
+            _rotated_jacobian(bi, nj, j, middle, c, s, g0, g1)
+            for aa in range(3):
+                a0 = hinv[3 * aa + 0] + hinv[3 * aa + 2] * vx[f]
+                a1 = hinv[3 * aa + 1] + hinv[3 * aa + 2] * vy[f]
+                dp[aa, r] += sign * a0
+                dp[aa, r + 1] += sign * a1
+                for q in range(nj):
+                    dl[aa, q] -= sign * (a0 * g0[q] + a1 * g1[q])
+    n_s = 0
+    for j in range(nj):
+        if fit_set[i - 1, j] or fit_set[i, j]:
+            supp[n_s], supp[n_s + 1] = 6 + 2 * j, 7 + 2 * j
+            n_s += 2
+    n_c = 0
+    for j in range(nj):
+        if not fit_set[i, j]:
+            continue
+        r = 6 + 2 * j
+        ux = -s * bi[2 * j] - c * bi[2 * j + 1]  # perp(w_j - p), from sample i-1's body
+        uy = c * bi[2 * j] - s * bi[2 * j + 1]
+        for e in range(2):
+            rows[n_c + e] = r + e
+            for col in range(dim):
+                m_rows[n_c + e, col] = 0.0
+            for col in range(n_s):
+                q = supp[col]
+                m_rows[n_c + e, q] = dp[e, q] + (ux if e == 0 else uy) * dp[2, q]
+            m_rows[n_c + e, r + e] += 1.0
+            for q in range(nj):
+                l_rows[n_c + e, q] = dl[e, q] + (ux if e == 0 else uy) * dl[2, q]
+        n_c += 2
+    _apply_step(cov, rows, n_c, m_rows, supp, n_s, l_rows, nj, sigma2, mp, block)
+    return 0
+
+
 @cython.cdivision(True)
 def propagate(
     double[:, ::1] cov, Py_ssize_t i, Py_ssize_t target, const double[::1] t,
@@ -380,6 +552,7 @@ def propagate(
     const unsigned char[:, ::1] active, const unsigned char[:, ::1] fit_set,
     const int64_t[:, ::1] update_count, const unsigned char[::1] skippable,
     const double[::1] noise, Py_ssize_t n_warmup, Py_ssize_t middle,
+    const unsigned char[::1] handed_over=None,
 ):
     """Propagate ``cov`` in place from sample ``i`` to ``target`` (pose rows valid there).
 
@@ -403,6 +576,12 @@ def propagate(
     cdef double[::1] vy = np.zeros(max(nj, 1))
     cdef double[:, ::1] mp = np.zeros((n_rows, dim))
     cdef double[:, ::1] block = np.zeros((n_rows, n_rows))
+    # the hand-over steps' own M and L (the main step relies on its rows' zeros), and dP - dT
+    cdef bint any_handover = handed_over is not None
+    cdef double[:, ::1] ho_m = np.zeros((n_rows, dim)) if any_handover else m_rows
+    cdef double[:, ::1] ho_l = np.zeros((n_rows, nj)) if any_handover else l_rows
+    cdef double[:, ::1] dp = np.zeros((3, dim))
+    cdef double[:, ::1] dl = np.zeros((3, nj))
     cdef Py_ssize_t n_used = n_rows  # rows of m_rows / l_rows written by the last step
     cdef Py_ssize_t j, r, k, n_c, n_s, f, aa, bb, q, col, x, d
     cdef int64_t cnt
@@ -415,6 +594,11 @@ def propagate(
     cdef const double* bi
     while i < target:
         i += 1
+        if any_handover and handed_over[i]:  # the world positions moved before this sample's fit
+            _hand_over_step(
+                cov, i, poses, body, fit_set, middle, sigma2, ho_m, ho_l, rows, supp, g, fit,
+                vx, vy, dp, dl, mp, block,
+            )
         dist = hypot(poses[i, 0] - poses[i - 1, 0], poses[i, 1] - poses[i - 1, 1])
         slip = slip2 * dist if (slip2 > 0.0 and dist > 0.0) else 0.0
         if skippable[i] and i != target:
@@ -534,72 +718,7 @@ def propagate(
                 n_s += 2
             n_c += 2
         n_used = n_c
-        # MP = M P (rows C, all columns), then the C x C block M P M^T + sigma^2 L L^T
-        for aa in range(n_c):
-            for x in range(dim):
-                mp[aa, x] = 0.0
-        for aa in range(n_c):
-            for col in range(n_s):
-                q = supp[col]
-                w = m_rows[aa, q]
-                if w != 0.0:
-                    for x in range(dim):
-                        mp[aa, x] += w * cov[q, x]
-        # Entry (a, b): the sum over the support of mp[a, q] m_rows[b, q], plus sigma^2 times
-        # the sum over joints of l_rows[a, q] l_rows[b, q], each in that order from 0; four
-        # entries of a row side by side (the same additions, four independent chains).
-        for aa in range(n_c):
-            bb = aa
-            while bb + 4 <= n_c:
-                s0 = s1 = s2 = s3 = 0.0
-                for col in range(n_s):
-                    q = supp[col]
-                    v = mp[aa, q]
-                    s0 += v * m_rows[bb, q]
-                    s1 += v * m_rows[bb + 1, q]
-                    s2 += v * m_rows[bb + 2, q]
-                    s3 += v * m_rows[bb + 3, q]
-                z0 = z1 = z2 = z3 = 0.0
-                for q in range(nj):
-                    v = l_rows[aa, q]
-                    z0 += v * l_rows[bb, q]
-                    z1 += v * l_rows[bb + 1, q]
-                    z2 += v * l_rows[bb + 2, q]
-                    z3 += v * l_rows[bb + 3, q]
-                s0 += sigma2 * z0
-                s1 += sigma2 * z1
-                s2 += sigma2 * z2
-                s3 += sigma2 * z3
-                block[aa, bb] = s0
-                block[bb, aa] = s0
-                block[aa, bb + 1] = s1
-                block[bb + 1, aa] = s1
-                block[aa, bb + 2] = s2
-                block[bb + 2, aa] = s2
-                block[aa, bb + 3] = s3
-                block[bb + 3, aa] = s3
-                bb += 4
-            while bb < n_c:
-                acc = 0.0
-                for col in range(n_s):
-                    q = supp[col]
-                    acc += mp[aa, q] * m_rows[bb, q]
-                nz = 0.0
-                for q in range(nj):
-                    nz += l_rows[aa, q] * l_rows[bb, q]
-                acc += sigma2 * nz
-                block[aa, bb] = acc
-                block[bb, aa] = acc
-                bb += 1
-        for aa in range(n_c):  # row and column of each changed state entry
-            r = rows[aa]
-            for x in range(dim):
-                v = mp[aa, x]
-                cov[r, x] = v
-                cov[x, r] = v
-        for aa in range(n_c):
-            for bb in range(n_c):
-                cov[rows[aa], rows[bb]] = block[aa, bb]
+        _apply_step(cov, rows, n_c, m_rows, supp, n_s, l_rows, nj, sigma2, mp, block)
         for j in range(nj):  # dropped reference points leave the state
             if active[i - 1, j] and not active[i, j]:
                 _zero_rows_cols(cov, 6 + 2 * j, dim)
