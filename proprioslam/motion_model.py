@@ -93,8 +93,9 @@ class MotionModelConfig:
     # alone it left the first-pose map figures mixed (session 6, 30 runs,
     # bench/results/motion_model_handover.json), because the odometry's heading was claimed
     # 4x too uncertain for the graph to use it; with an honest heading the graph does, and the
-    # hand-over bias then matters. On ten 20 m runs at friction 0.9 optimised ATE 0.050 ->
-    # 0.032 m, IoU 0.855 -> 0.892, contact precision 0.769 -> 0.824 (session 7's note).
+    # hand-over bias then matters. On 25 20 m runs at friction 0.3-0.9 issue 8's goal was met
+    # on 14 -> 18; at 0.9 (15 runs) optimised TE 0.092 -> 0.048 m, IoU 0.852 -> 0.900
+    # (bench/results/map_products_session7.json).
     # The covariance replay models the moved positions (`_hand_over_step` in the kernel):
     # synthetic concertina, white joint noise only, pose NEES mean 2.30 with it (2.37 without;
     # 5.3 before it was modelled); ten 20 m runs, odometry NEES median 2.0-3.9 per run.
