@@ -454,6 +454,36 @@ cdef void _apply_step(
             cov[rows[aa], rows[bb]] = block[aa, bb]
 
 
+cdef int _fit_information_inverse(
+    const double* bi, const Py_ssize_t[::1] fit, Py_ssize_t k, double c, double s,
+    double[::1] vx, double[::1] vy, double* hinv,
+) except -1:
+    """For the pose fit to the joints ``fit[:k]`` of a body (``bi``, (J, 2) row-major) at
+    heading (c, s): ``v_f`` = d(world position of joint fit[f])/d(theta) into vx, vy, and the
+    inverse of the fit's information matrix [[k, 0, sum vx], [0, k, sum vy], [., ., sum |v|^2]]."""
+    cdef Py_ssize_t f, j
+    cdef double h02 = 0.0, h12 = 0.0, h22 = 0.0
+    cdef double h[9]
+    for f in range(k):
+        j = fit[f]
+        vx[f] = -s * bi[2 * j] - c * bi[2 * j + 1]
+        vy[f] = c * bi[2 * j] - s * bi[2 * j + 1]
+        h02 += vx[f]
+        h12 += vy[f]
+        h22 += vx[f] * vx[f] + vy[f] * vy[f]
+    h[0] = <double>k
+    h[1] = 0.0
+    h[2] = h02
+    h[3] = 0.0
+    h[4] = <double>k
+    h[5] = h12
+    h[6] = h02
+    h[7] = h12
+    h[8] = h22
+    _inverse_or_raise(h, hinv)
+    return 0
+
+
 cdef int _hand_over_step(
     double[:, ::1] cov, Py_ssize_t i, const double[:, ::1] poses, const double[:, :, ::1] body,
     const unsigned char[:, ::1] fit_set, Py_ssize_t middle, double sigma2,
@@ -473,8 +503,7 @@ cdef int _hand_over_step(
     cdef Py_ssize_t j, r, f, k, aa, q, col, n_c, n_s, e, sample
     cdef double th = poses[i - 1, 2]
     cdef double c = cos(th), s = sin(th)
-    cdef double sign, h02, h12, h22, a0, a1, ux, uy
-    cdef double h[9]
+    cdef double sign, a0, a1, ux, uy
     cdef double hinv[9]
     cdef const double* bi = &body[i - 1, 0, 0]
     cdef double* g0 = &g[0, 0]
@@ -487,26 +516,11 @@ cdef int _hand_over_step(
     for sample in range(i - 1, i + 1):  # + the fit of S (= dP), - the fit of R (= dT)
         sign = 1.0 if sample == i - 1 else -1.0
         k = 0
-        h02 = h12 = h22 = 0.0
         for j in range(nj):
             if fit_set[sample, j]:
                 fit[k] = j
-                vx[k] = -s * bi[2 * j] - c * bi[2 * j + 1]
-                vy[k] = c * bi[2 * j] - s * bi[2 * j + 1]
-                h02 += vx[k]
-                h12 += vy[k]
-                h22 += vx[k] * vx[k] + vy[k] * vy[k]
                 k += 1
-        h[0] = <double>k
-        h[1] = 0.0
-        h[2] = h02
-        h[3] = 0.0
-        h[4] = <double>k
-        h[5] = h12
-        h[6] = h02
-        h[7] = h12
-        h[8] = h22
-        _inverse_or_raise(h, hinv)
+        _fit_information_inverse(bi, fit, k, c, s, vx, vy, hinv)
         for f in range(k):
             j = fit[f]
             r = 6 + 2 * j
@@ -585,9 +599,8 @@ def propagate(
     cdef Py_ssize_t n_used = n_rows  # rows of m_rows / l_rows written by the last step
     cdef Py_ssize_t j, r, k, n_c, n_s, f, aa, bb, q, col, x, d
     cdef int64_t cnt
-    cdef double dist, slip, dt, th, c, s, h02, h12, h22, a0, a1, v0x, v0y, wf, ux, uy, u, w
+    cdef double dist, slip, dt, th, c, s, a0, a1, v0x, v0y, wf, ux, uy, u, w
     cdef double s0, s1, s2, s3, z0, z1, z2, z3, v, acc, nz
-    cdef double h[9]
     cdef double hinv[9]
     cdef double* g0 = &g[0, 0] if nj > 0 else NULL
     cdef double* g1 = &g[1, 0] if nj > 0 else NULL
@@ -641,24 +654,7 @@ def propagate(
         n_s = 0
         # pose rows: v_j = d(world position of joint j)/d(theta) = R S p_j
         if k >= 2:
-            h02 = h12 = h22 = 0.0
-            for f in range(k):
-                j = fit[f]
-                vx[f] = -s * bi[2 * j] - c * bi[2 * j + 1]
-                vy[f] = c * bi[2 * j] - s * bi[2 * j + 1]
-                h02 += vx[f]
-                h12 += vy[f]
-                h22 += vx[f] * vx[f] + vy[f] * vy[f]
-            h[0] = <double>k
-            h[1] = 0.0
-            h[2] = h02
-            h[3] = 0.0
-            h[4] = <double>k
-            h[5] = h12
-            h[6] = h02
-            h[7] = h12
-            h[8] = h22
-            _inverse_or_raise(h, hinv)
+            _fit_information_inverse(bi, fit, k, c, s, vx, vy, hinv)
             for f in range(k):
                 j = fit[f]
                 r = 6 + 2 * j
