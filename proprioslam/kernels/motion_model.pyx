@@ -538,12 +538,10 @@ cdef int _hand_over_step(
             supp[n_s], supp[n_s + 1] = 6 + 2 * j, 7 + 2 * j
             n_s += 2
     n_c = 0
-    for j in range(nj):
-        if not fit_set[i, j]:
-            continue
+    for f in range(k):  # the last fit above was R's: fit, vx, vy hold its joints
+        j = fit[f]
         r = 6 + 2 * j
-        ux = -s * bi[2 * j] - c * bi[2 * j + 1]  # perp(w_j - p), from sample i-1's body
-        uy = c * bi[2 * j] - s * bi[2 * j + 1]
+        ux, uy = vx[f], vy[f]  # perp(w_j - p), from sample i-1's body
         for e in range(2):
             rows[n_c + e] = r + e
             for col in range(dim):
@@ -597,10 +595,9 @@ def propagate(
     cdef double[:, ::1] dp = np.zeros((3, dim))
     cdef double[:, ::1] dl = np.zeros((3, nj))
     cdef Py_ssize_t n_used = n_rows  # rows of m_rows / l_rows written by the last step
-    cdef Py_ssize_t j, r, k, n_c, n_s, f, aa, bb, q, col, x, d
+    cdef Py_ssize_t j, r, k, n_c, n_s, f, aa, q, col, x, d
     cdef int64_t cnt
-    cdef double dist, slip, dt, th, c, s, a0, a1, v0x, v0y, wf, ux, uy, u, w
-    cdef double s0, s1, s2, s3, z0, z1, z2, z3, v, acc, nz
+    cdef double dist, slip, dt, th, c, s, a0, a1, v0x, v0y, wf, ux, uy, u
     cdef double hinv[9]
     cdef double* g0 = &g[0, 0] if nj > 0 else NULL
     cdef double* g1 = &g[1, 0] if nj > 0 else NULL
