@@ -456,7 +456,8 @@ def summary_line(report: dict) -> str:
     parts = [
         f"{report['n_samples']} samples over {report['duration_s']:.1f} s",
         f"{report['n_stable_poses']} stable poses",
-        f"{report['n_matches']} matches ({report['n_matches_rejected']} rejected)",
+        # n_matches counts the accepted ones (the graph's match factors)
+        f"{report['n_matches']} matches accepted, {report['n_matches_rejected']} rejected",
         f"path {report['path_length_raw_m']:.2f} m",
     ]
     if "termination_error_raw_m" in report:
