@@ -437,9 +437,22 @@ class PoseGraph:
         isam.update(self._graph, values)
         return {k: np.array(isam.marginalCovariance(k)) for k in self._initial}
 
-    def residuals(self) -> list[FactorResidual]:
-        """Per-factor disagreement at the solution, in the order the factors were added."""
-        values = self._require_result("residuals()")
+    def residuals(self, poses: dict[int, np.ndarray] | None = None) -> list[FactorResidual]:
+        """Per-factor disagreement at the solution, in the order the factors were added.
+
+        ``poses`` (``{key: (x, y, theta)}`` for every node): the disagreement at those poses
+        instead, e.g. at the true poses of a simulated run, to see whether the measurements
+        prefer the estimate to the truth by more than chance allows (evaluation code only).
+        """
+        if poses is None:
+            values = self._require_result("residuals()")
+        else:
+            missing = [k for k in self._initial if k not in poses]
+            if missing:
+                raise PoseGraphError(f"residuals(poses=...) lacks pose {missing[0]}")
+            values = gtsam.Values()
+            for k in self._initial:
+                values.insert(k, _pose2(_check_pose(poses[k], f"pose {k}")))
         out = []
         for i, f in enumerate(self._factors):
             r = np.array(self._graph.at(i).unwhitenedError(values), dtype=float)

@@ -16,7 +16,9 @@ BASE = {
 
 def test_without_ground_truth_only_the_estimators_counts():
     line = summary_line(BASE)
-    assert line == "100 samples over 12.0 s; 3 stable poses; 2 matches accepted, 1 rejected; path 1.50 m"
+    assert line == (
+        "100 samples over 12.0 s; 3 stable poses; 2 matches accepted, 1 rejected; path 1.50 m"
+    )
 
 
 def test_with_ground_truth_errors_and_both_free_space_figures():

@@ -236,6 +236,36 @@ def test_chi2_of_residuals_matches_the_degrees_of_freedom(seed: int) -> None:
     assert all(isinstance(r.residual, np.ndarray) and r.residual.shape == (3,) for r in res)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_residuals_at_the_true_poses_follow_the_noise(seed: int) -> None:
+    # honest measurements: at the truth every between-factor's chi2 is chi-square (3 dof),
+    # and the optimum fits them better by about one chi-square of the poses' dof (3 per pose
+    # but the prior's); a larger gap would mean the measurements share an error
+    n = 60
+    truth, _, graph, _ = chain(n, seed)
+    graph.optimise()
+    at_solution = [r.chi2 for r in graph.residuals()]
+    at_truth = graph.residuals(poses={k: truth[k] for k in range(n)})
+    assert [r.tag for r in at_truth] == [r.tag for r in graph.residuals()]
+    betweens = [r for r in at_truth if r.kind == "between"]
+    chi2_truth = sum(r.chi2 for r in betweens)
+    dof = 3 * len(betweens)
+    assert abs(chi2_truth - dof) < 4.0 * math.sqrt(2.0 * dof)
+    gap = chi2_truth - sum(r.chi2 for r in graph.residuals() if r.kind == "between")
+    assert abs(gap - 3 * (n - 1)) < 4.0 * math.sqrt(2.0 * 3 * (n - 1))
+    # asking about other poses leaves the solution's residuals as they were
+    assert [r.chi2 for r in graph.residuals()] == at_solution
+
+
+def test_residuals_at_given_poses_need_every_pose() -> None:
+    truth, _, graph, _ = chain(5, seed=0)
+    graph.optimise()
+    with pytest.raises(PoseGraphError, match="lacks pose 4"):
+        graph.residuals(poses={k: truth[k] for k in range(4)})
+    with pytest.raises(PoseGraphError, match="pose 2"):
+        graph.residuals(poses={k: (truth[k] if k != 2 else [0.0, np.nan, 0.0]) for k in range(5)})
+
+
 def test_g2o_is_readable_by_gtsam_and_exact(tmp_path) -> None:
     import gtsam  # only to prove outside tools read the file
 
