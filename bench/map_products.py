@@ -16,7 +16,6 @@ in the first-pose frame and after the fit.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -106,14 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         met = sum(goal_met(r, suffix) for r in rows)
         print(f"goal met ({frame}): {met}/{len(rows)}")
     if args.json:
-        from proprioslam.atomic import atomic_write_text
+        from results_file import write_rows
 
-        doc = {
-            "command": " ".join(["bench/map_products.py"] + (argv or sys.argv[1:])),
-            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "runs": rows,
-        }
-        atomic_write_text(args.json, json.dumps(doc, indent=2) + "\n")
+        write_rows(args.json, "bench/map_products.py", argv or sys.argv[1:], rows)
     return 0
 
 

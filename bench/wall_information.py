@@ -24,9 +24,7 @@ the bench, never by the estimator):
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 
 import numpy as np
 
@@ -163,14 +161,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         sys.stdout.flush()
     if args.json:
-        from proprioslam.atomic import atomic_write_text
+        from results_file import write_rows
 
-        doc = {
-            "command": " ".join(["bench/wall_information.py"] + (argv or sys.argv[1:])),
-            "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "runs": rows,
-        }
-        atomic_write_text(args.json, json.dumps(doc, indent=2) + "\n")
+        write_rows(args.json, "bench/wall_information.py", argv or sys.argv[1:], rows)
     return 0
 
 
