@@ -33,3 +33,13 @@ def run_cli(capsys: pytest.CaptureFixture[str], *args: str | Path) -> CliResult:
     code = cli.main([str(a) for a in args])
     captured = capsys.readouterr()
     return CliResult(code, captured.out, captured.err)
+
+
+def refused_in_one_line(result: CliResult, out: Path) -> str:
+    """The one line a refused command printed, after checking that it failed without a
+    traceback and left nothing at ``out`` (neither the folder nor a temporary sibling)."""
+    assert result.exit_code != 0
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.output, lines
+    assert not out.exists() and not list(out.parent.glob(f".{out.name}*"))
+    return lines[0]

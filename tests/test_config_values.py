@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
-from cli_run import run_cli
+from cli_run import refused_in_one_line, run_cli
 
 from proprioslam.config import ConfigError, MapConfig, load_config
 from proprioslam.pipeline import MapError, run
@@ -109,6 +109,4 @@ def test_map_says_it_in_one_line_and_writes_nothing(
     out = tmp_path / "out"
     result = run_cli(capsys, "map", DEMO, "--out", out, "--config", cfg)
     assert result.exit_code == 1
-    lines = result.output.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: no reference points"), lines
-    assert not out.exists() and not list(tmp_path.glob(".out*"))
+    assert refused_in_one_line(result, out).startswith("error: no reference points")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_run import run_cli
+from cli_run import refused_in_one_line, run_cli
 
 from proprioslam.config import ConfigError, MapConfig, load_config
 from proprioslam.pipeline import choose_nodes, replace_trajectory, run, write_outputs
@@ -217,10 +217,7 @@ def test_map_refuses_missing_log_without_a_traceback(
 ) -> None:
     out = tmp_path / "out"
     result = run_cli(capsys, "map", tmp_path / "nope.mcap", "--out", out)
-    assert result.exit_code != 0
-    assert "Traceback" not in result.output
-    assert len(result.output.strip().splitlines()) == 1
-    assert not out.exists()
+    refused_in_one_line(result, out)
 
 
 def test_map_refuses_a_file_that_is_not_mcap(
@@ -230,9 +227,7 @@ def test_map_refuses_a_file_that_is_not_mcap(
     junk.write_text("this is not a log\n")
     out = tmp_path / "out"
     result = run_cli(capsys, "map", junk, "--out", out)
-    assert result.exit_code != 0 and "error:" in result.output
-    assert len(result.output.strip().splitlines()) == 1
-    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    assert "error:" in refused_in_one_line(result, out)
 
 
 def test_map_refuses_an_existing_folder_and_bad_config(
