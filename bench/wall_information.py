@@ -94,10 +94,11 @@ def analyse(log: str, spot_radius: float) -> dict:
     side, pose = np.concatenate(side), np.concatenate(pose)
     n_apex = dist.size
 
-    gaps, revisit = [], []
+    gaps, revisit, n_spots = [], [], 0
     for w in (0, 1):
         on = side == w
         spots = _spots(along[on], spot_radius)
+        n_spots += spots.size
         gaps.extend(np.diff(spots).tolist())
         for i in range(1, len(res.stable_poses)):
             now, before = along[on & (pose == i)], along[on & (pose == i - 1)]
@@ -124,7 +125,7 @@ def analyse(log: str, spot_radius: float) -> dict:
         "n_apexes": int(n_apex),
         "apex_wall_distance_median_mm": float(np.median(dist) * 1e3),
         "apex_wall_distance_p95_mm": float(np.percentile(dist, 95) * 1e3),
-        "n_distinct_spots": int(gaps.size + 2),
+        "n_distinct_spots": int(n_spots),
         "spot_gap_median_m": float(np.median(gaps)) if gaps.size else None,
         "spot_gap_p90_m": float(np.percentile(gaps, 90)) if gaps.size else None,
         "apexes_on_previous_spot": float(np.mean(revisit)) if revisit else None,
