@@ -102,6 +102,10 @@ class Result:
             if not m.accepted:
                 key = m.reason.split()[0]  # the category ("overlap", "residual", ...)
                 rejected[key] = rejected.get(key, 0) + 1
+        chi2: dict[str, float] = {}
+        residuals = self.graph.residuals()
+        for r in residuals:
+            chi2[r.tag] = chi2.get(r.tag, 0.0) + r.chi2
         report: dict[str, Any] = {
             "n_samples": int(t.size),
             "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
@@ -121,6 +125,12 @@ class Result:
             "path_length_optimised_m": float(
                 np.linalg.norm(np.diff(self.trajectory_optimised[:, :2], axis=0), axis=1).sum()
             ),
+            # Consistency without ground truth: the optimum's chi2 (before robust kernels) by
+            # factor kind, and the graph's degrees of freedom (3 per factor, less 3 per node).
+            # With honest, independent covariances the total is near graph_dof; far below, the
+            # covariances are cautious or the measurements share errors (bench/wall_information)
+            "graph_chi2_by_factor": {k: float(v) for k, v in chi2.items()},
+            "graph_dof": 3 * len(residuals) - 3 * int(self.node_samples.size),
             "n_contacts": int(self.contacts.points.shape[0]),
             "truncated_log": bool(self.run.truncated),
             "warnings": list(self.run.warnings),

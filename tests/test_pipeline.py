@@ -179,6 +179,21 @@ def test_ground_truth_tum_is_the_first_pose_frame_of_the_ate(
 
 
 @needs_demo
+def test_report_gives_the_graphs_chi2_by_factor_and_its_dof() -> None:
+    result = run(DEMO, evaluate=False)
+    report = result.report()
+    residuals = result.graph.residuals()
+    by_tag: dict[str, float] = {}
+    for r in residuals:
+        by_tag[r.tag] = by_tag.get(r.tag, 0.0) + r.chi2
+    assert report["graph_chi2_by_factor"] == pytest.approx(by_tag)
+    assert set(by_tag) == {"prior", "odometry", "match"}
+    n_factors = 1 + (report["n_nodes"] - 1) + report["n_matches"]
+    assert len(residuals) == n_factors
+    assert report["graph_dof"] == 3 * n_factors - 3 * report["n_nodes"]
+
+
+@needs_demo
 def test_estimate_is_identical_without_ground_truth(demo_outputs: tuple[Path, Path]) -> None:
     """Layering rule 2: the estimator never looks at ground truth."""
     with_gt, without_gt = demo_outputs
