@@ -2,18 +2,61 @@
 
 Every output of the project goes through here, so a crash or a Ctrl-C never leaves a
 half-written file, and every file gets the ordinary permissions (``0666 & ~umask``) instead of
-``mkstemp``'s private 0600.
+``mkstemp``'s private 0600. Where the output cannot be written at all (a parent that is a file,
+a folder without write permission, a full disk) the error is an `OutputError` that names the
+target the user asked for, not the temp file: the CLI prints it as one line.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_write", "atomic_write_text", "public_mode"]
+# errors of the file system while writing an output (not of a caller's `write`): disk full,
+# quota, read-only file system, no permission, a target that is a folder
+_OUTPUT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EISDIR}
+
+__all__ = [
+    "OutputError",
+    "atomic_write",
+    "atomic_write_text",
+    "make_parent",
+    "output_error",
+    "public_mode",
+]
+
+
+class OutputError(OSError):
+    """An output cannot be written where it was asked for: a user's or machine's problem, not
+    a bug, so the CLI reports it in one line."""
+
+
+def output_error(target: str | os.PathLike, exc: OSError) -> OutputError:
+    """`exc` (raised while preparing or writing `target`) as an `OutputError` naming `target`
+    and, when an ancestor of it is a file, that file."""
+    if isinstance(exc, OutputError):
+        return exc
+    target = Path(target)
+    for folder in target.parents:
+        if folder.exists():
+            if not folder.is_dir():
+                return OutputError(f"cannot write {target}: {folder} is a file, not a folder")
+            break
+    return OutputError(f"cannot write {target}: {exc.strerror or exc}")
+
+
+def make_parent(target: str | os.PathLike) -> Path:
+    """Create the folder `target` goes into (and its parents); an `OutputError` if it cannot be."""
+    parent = Path(target).parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(target, exc) from exc
+    return parent
 
 
 def public_mode(directory: bool = False) -> int:
@@ -26,8 +69,11 @@ def public_mode(directory: bool = False) -> int:
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
     """Call ``write(f)`` on a temp file beside ``path``, then rename it to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    make_parent(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise output_error(path, exc) from exc
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
@@ -35,8 +81,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
             os.fsync(f.fileno())
         os.chmod(tmp, public_mode())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno in _OUTPUT_ERRNOS:
+            raise output_error(path, exc) from exc
         raise
     return path
 

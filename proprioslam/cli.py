@@ -257,6 +257,15 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:  # `proprioslam info LOG | head`: the reader left, nothing to say
         return 1
+    except OSError as error:
+        from proprioslam.atomic import OutputError  # lazily: the CLI's start stays light
+
+        if interrupted.seen:
+            return 130
+        if not isinstance(error, OutputError):
+            raise
+        print(f"error: {error}", file=sys.stderr)  # any command: an output it cannot write
+        return 1
     except Exception:
         if interrupted.seen:  # e.g. an extension's import stopped by Ctrl-C (ImportError)
             return 130
@@ -397,6 +406,7 @@ def map_command(
     reader = Background(read_log_timed, log, allow_truncated)
     from rich.console import Console
 
+    from proprioslam.atomic import make_parent
     from proprioslam.config import ConfigError, load_config
     from proprioslam.pipeline import MapError, run, write_outputs
     from proprioslam.pose_graph import PoseGraphError
@@ -405,6 +415,7 @@ def map_command(
     console = Console(stderr=True)
     try:
         try:
+            make_parent(out)  # an --out that cannot be written is said before the work, not after
             cfg = load_config(config)
         except BaseException:
             reader.cancel()
@@ -489,8 +500,8 @@ def compare_command(dirs: list[Path], out: Path, ground_truth: bool) -> None:
 
     try:
         runs = load_runs(dirs, ground_truth_reader=read_ground_truth if ground_truth else None)
+        plot_comparison(runs, out)  # first: a figure that cannot be written prints no table
         Console().print(comparison_table(runs))
-        plot_comparison(runs, out)
     except CompareError as exc:
         fail(str(exc))
     for run in runs:
@@ -517,6 +528,7 @@ def sweep_command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
+    from proprioslam.atomic import make_parent
     from proprioslam.config import ConfigError, load_config
     from proprioslam.sweep import SweepError, make_grid, parse_values, run_sweep, summarise
     from sim.experiment import record_and_map  # lazily: only `record` and `sweep` run physics
@@ -534,6 +546,7 @@ def sweep_command(
         specs = make_grid(param, parse_values(values), seeds, length)
     except SweepError as exc:
         fail(str(exc))
+    make_parent(out / "sweep.json")  # an unwritable --out is said before the progress bar
     console = Console(stderr=True)
     columns = ("{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from proprioslam import __version__
-from proprioslam.atomic import public_mode
+from proprioslam.atomic import make_parent, output_error, public_mode
 from proprioslam.config import MapConfig
 from proprioslam.contact import Contacts, detect_contacts, place_contacts
 from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
@@ -486,8 +486,11 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
     out_dir = Path(out_dir)
     if out_dir.exists() and not force:
         raise FileExistsError(f"output folder exists: {out_dir} (use --force to replace it)")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    make_parent(out_dir)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    except OSError as exc:
+        raise output_error(out_dir, exc) from exc
     os.chmod(tmp, public_mode(directory=True))  # mkdtemp makes 0700; outputs are to be shared
     try:
         start = time.perf_counter()

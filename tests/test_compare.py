@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_run import run_cli
+from cli_run import refused_in_one_line, run_cli
 from shapely.geometry import Polygon
 
 from proprioslam import compare
@@ -209,6 +209,21 @@ def test_cli_compare_bad_folder_is_one_line(
     assert res.exit_code != 0
     assert res.output.strip().splitlines() == [f"error: not a folder: {tmp_path / 'nope'}"]
     assert "Traceback" not in res.output
+
+
+def test_cli_compare_unwritable_figure_is_one_line_and_no_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    a = make_folder(tmp_path, "run_a", FULL_REPORT)
+    out = tmp_path / "run_a" / "report.json" / "cmp.png"  # under a file
+    res = run_cli(capsys, "compare", a, "--out", out)
+    line = refused_in_one_line(res, out)
+    assert line == f"error: cannot write {out}: {out.parent} is a file, not a folder"
+    out = tmp_path / "run_a"  # a folder where the figure goes
+    res = run_cli(capsys, "compare", a, "--out", out)
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == [f"error: cannot write {out}: Is a directory"]
+    assert not list(tmp_path.glob(".run_a*"))
 
 
 def test_cli_compare_draws_ground_truth_through_the_evaluation_reader(
