@@ -8,6 +8,7 @@ asks for evaluation, and only through `proprioslam.evaluation`.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -131,6 +132,13 @@ class Result:
             # covariances are cautious or the measurements share errors (bench/wall_information)
             "graph_chi2_by_factor": {k: float(v) for k, v in chi2.items()},
             "graph_dof": 3 * len(residuals) - 3 * int(self.node_samples.size),
+            # The optimised graph's own 1-sigma for where the map's far end is (its last node,
+            # first-pose frame): drift that no factor could see shows here, without ground
+            # truth. With it, nees_*_optimised say whether these sigmas are honest
+            "final_node_position_sigma_m": float(
+                math.sqrt(np.trace(self.node_covariances[-1][:2, :2]))
+            ),
+            "final_node_heading_sigma_rad": float(math.sqrt(self.node_covariances[-1][2, 2])),
             "n_contacts": int(self.contacts.points.shape[0]),
             "truncated_log": bool(self.run.truncated),
             "warnings": list(self.run.warnings),

@@ -15,6 +15,7 @@ from proprioslam.evaluation.metrics import (
     ate,
     evaluate_trajectory,
     path_length,
+    pose_nees,
     rpe,
     rpe_pairs,
     termination_error,
@@ -248,3 +249,40 @@ def test_all_pairs_match_a_brute_force_search_also_where_the_robot_stands_still(
         if abs(ahead[j] - 1.0) <= 0.1:
             expected.append((i, i + j))
     np.testing.assert_array_equal(rpe_pairs(poses, 1.0, all_pairs=True), expected)
+
+
+def test_pose_nees_of_a_known_error() -> None:
+    """The error is the true pose seen from the estimate: a pose facing +y, truth 0.1 m ahead."""
+    est = np.array([[1.0, 2.0, math.pi / 2]])
+    gt = np.array([[1.0, 2.1, math.pi / 2 + 0.02]])
+    cov = np.diag([0.01, 1.0, 0.01**2])[None]  # 0.1 m sigma along the pose, 1 m across
+    heading, position = pose_nees(est, cov, gt)
+    assert heading == pytest.approx(4.0)
+    assert position == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pose_nees_is_near_its_dof_for_honest_covariances(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 4000
+    gt = np.column_stack([rng.uniform(-5, 5, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+    a = rng.normal(size=(n, 3, 3)) * [0.03, 0.02, 0.01]
+    cov = a @ a.transpose(0, 2, 1) + np.diag([1e-4, 1e-4, 1e-5])
+    err = np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.normal(size=(n, 3)))
+    est = compose(gt, -err)  # gt = est + err, to first order, in the estimate's frame
+    heading, position = pose_nees(est, cov, gt)
+    assert heading == pytest.approx(1.0, abs=0.1)
+    assert position == pytest.approx(2.0, abs=0.2)
+    heading4, position4 = pose_nees(est, 4.0 * cov, gt)
+    assert heading4 == pytest.approx(heading / 4.0) and position4 == pytest.approx(position / 4.0)
+
+
+def test_pose_nees_refuses_unusable_covariances() -> None:
+    poses = np.zeros((2, 3))
+    with pytest.raises(MetricsError, match=r"\(2, 3, 3\)"):
+        pose_nees(poses, np.zeros((1, 3, 3)), poses)
+    with pytest.raises(MetricsError, match="positive heading variance"):
+        pose_nees(poses, np.zeros((2, 3, 3)), poses)
+    cov = np.repeat(np.diag([0.0, 0.0, 1.0])[None], 2, axis=0)
+    with pytest.raises(MetricsError, match="singular"):
+        pose_nees(poses, cov, poses)

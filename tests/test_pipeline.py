@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -191,6 +192,26 @@ def test_report_gives_the_graphs_chi2_by_factor_and_its_dof() -> None:
     n_factors = 1 + (report["n_nodes"] - 1) + report["n_matches"]
     assert len(residuals) == n_factors
     assert report["graph_dof"] == 3 * n_factors - 3 * report["n_nodes"]
+    last = result.node_covariances[-1]
+    assert report["final_node_heading_sigma_rad"] == pytest.approx(math.sqrt(last[2, 2]))
+    sigma_xy = math.sqrt(last[0, 0] + last[1, 1])
+    assert report["final_node_position_sigma_m"] == pytest.approx(sigma_xy)
+    assert "nees_heading_optimised" not in report  # needs ground truth
+
+
+@needs_demo
+def test_node_nees_uses_the_graphs_marginals() -> None:
+    """Wiring: the report's NEES are the marginals' (four times the covariance: a quarter)."""
+    from proprioslam.evaluation.report import evaluate_result
+
+    result = run(DEMO, evaluate=False)
+    result.free_space_optimised = result.free_space_raw  # the map figures are not under test
+    base = evaluate_result(result)
+    assert base["nees_heading_optimised"] > 0 and base["nees_position_optimised"] > 0
+    result.node_covariances = 4.0 * result.node_covariances
+    wider = evaluate_result(result)
+    for key in ("nees_heading_optimised", "nees_position_optimised"):
+        assert wider[key] == pytest.approx(base[key] / 4.0, rel=1e-9), key
 
 
 @needs_demo

@@ -39,6 +39,7 @@ __all__ = [
     "ate",
     "evaluate_trajectory",
     "path_length",
+    "pose_nees",
     "rpe",
     "rpe_pairs",
     "termination_error",
@@ -171,6 +172,31 @@ def termination_error(est: np.ndarray, gt: np.ndarray) -> float:
     e = align_first_pose(est)[-1, :2]
     g = align_first_pose(gt)[-1, :2]
     return float(np.hypot(*(e - g)))
+
+
+def pose_nees(est: np.ndarray, cov: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """Mean NEES of poses against their marginal covariances: (heading, position).
+
+    Why: an estimator that knows how far its map may have drifted is as useful as one that
+    drifts less; with honest marginals the heading figure is near 1 (1 dof) and the position
+    figure near 2 (2 dof). ``cov`` is ``(N, 3, 3)`` in each pose's own frame (GTSAM's: x, y
+    along and across the pose, then heading), so the error is the true pose seen from the
+    estimate. ``est`` and ``gt`` are in one frame (e.g. both first-pose aligned).
+    """
+    est, gt = _pair(est, gt)
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (len(est), 3, 3):
+        raise MetricsError(f"covariances must be ({len(est)}, 3, 3), got {cov.shape}")
+    if not np.all(np.isfinite(cov)) or np.any(cov[:, 2, 2] <= 0.0):
+        raise MetricsError("covariances must be finite with a positive heading variance")
+    err = relative(est, gt)
+    heading = wrap_angle(err[:, 2]) ** 2 / cov[:, 2, 2]
+    try:
+        whitened = np.linalg.solve(cov[:, :2, :2], err[:, :2, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        raise MetricsError("a position covariance is singular") from None
+    position = np.sum(err[:, :2] * whitened, axis=1)
+    return float(np.mean(heading)), float(np.mean(position))
 
 
 @dataclass(frozen=True)

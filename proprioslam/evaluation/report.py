@@ -22,7 +22,13 @@ import numpy as np
 
 from proprioslam.evaluation.ground_truth import GroundTruth, read_ground_truth
 from proprioslam.evaluation.map_metrics import MapMetricsConfig, evaluate_maps, to_frame
-from proprioslam.evaluation.metrics import MetricsError, associate, ate, evaluate_trajectory
+from proprioslam.evaluation.metrics import (
+    MetricsError,
+    associate,
+    ate,
+    evaluate_trajectory,
+    pose_nees,
+)
 from proprioslam.robot import footprint_corners, relative
 
 if TYPE_CHECKING:  # the pipeline imports this module lazily; no import cycle at run time
@@ -99,6 +105,7 @@ def evaluate_result(
         out["path_length_true_m"] = errors.path_length_gt_m
     # The estimator's world frame, seen from the ground truth's world.
     origin = associate(t[:1], gt.t, gt_robot).gt[0]
+    out.update(_node_consistency(result, gt, gt_robot, origin))
     if len(gt.walls) >= 2:
         body = footprint_corners(gt.segment_poses, robot.segment_length, robot.segment_width)
         fit = _se2_fits(result, gt, gt_robot)
@@ -129,6 +136,23 @@ def evaluate_result(
             maps["se2_optimised"] = lambda: optimised(fit["optimised"])
         out.update(evaluate_maps(maps, gt.walls[0], gt.walls[1], body, cfg))
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
+
+
+def _node_consistency(
+    result: Result, gt: GroundTruth, gt_robot: np.ndarray, origin: np.ndarray
+) -> dict[str, float | None]:
+    """Do the optimised graph's marginals cover its errors at the nodes (first-pose frame)?
+    ``nees_heading_optimised`` near 1 and ``nees_position_optimised`` near 2 if they do."""
+    nodes = associate(result.run.t[result.node_samples], gt.t, gt_robot)
+    try:
+        heading, position = pose_nees(
+            result.node_poses_optimised[nodes.index],
+            result.node_covariances[nodes.index],
+            relative(origin, nodes.gt),
+        )
+    except MetricsError:  # no node within the ground truth's time span, a singular marginal
+        heading = position = None
+    return {"nees_heading_optimised": heading, "nees_position_optimised": position}
 
 
 def _se2_fits(result: Result, gt: GroundTruth, gt_robot: np.ndarray) -> dict[str, Any]:
