@@ -471,6 +471,14 @@ def summary_line(report: dict) -> str:
         f"{report['n_matches']} matches accepted, {report['n_matches_rejected']} rejected",
         f"path {report['path_length_raw_m']:.2f} m",
     ]
+    if report.get("final_node_position_sigma_m") is not None:
+        # no ground truth needed: how far the map's far end may be off, by the graph's account
+        parts.append(
+            "last node 1-sigma {:.3f} m, {:.1f} mrad".format(
+                report["final_node_position_sigma_m"],
+                1e3 * report["final_node_heading_sigma_rad"],
+            )
+        )
     if "termination_error_raw_m" in report:
         parts.append(
             "termination error raw {:.3f} m -> optimised {:.3f} m".format(

@@ -38,7 +38,14 @@ from proprioslam.anchors import detect_reference_points
 from proprioslam.kernels import motion_model as _kernels
 from proprioslam.robot import RobotModel, relative
 
-__all__ = ["MotionModelConfig", "MotionEstimate", "ReferencePoint", "estimate_motion", "slip_sigma"]
+__all__ = [
+    "MotionEstimate",
+    "MotionModelConfig",
+    "ReferencePoint",
+    "common_slide_covariance",
+    "estimate_motion",
+    "slip_sigma",
+]
 
 _S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dtheta R(theta) = R(theta) @ _S
 
@@ -77,6 +84,17 @@ class MotionModelConfig:
     # fixed term gated correct matches: IoU 0.554 -> 0.716, ATE 0.324 -> 0.260 m (five runs;
     # session 4, issue 8's note). 0 turns it off.
     slip_sigma_per_fit_residual: float = 1.5
+    # The slip term is independent per anchor, so the pose fit averages it over the anchors;
+    # but they also creep together, the whole body sliding along the tube (the odometry
+    # overstates progress by ~1 mm a 0.65 m cycle at friction 0.9, 2.8-3.5 mm at 0.3, and on
+    # straight walls the matches cannot see it; session 8). This common-mode slide, m per
+    # sqrt(m) of the odometry's chord, along the direction of travel and, in a bend, along
+    # the arc (the heading turning with it), is added to every `odometry()` covariance (not to
+    # `pose_covariance`). Without it the optimised nodes' position NEES (2 if honest) was
+    # 5.9-8.8 at friction 0.9 and 8-42 at 0.3/0.6 (medians of five-run sets); at 0.004 (chosen
+    # on friction 0.9 seeds 0-4: 2.1) 0.7-1.7 at 0.9, 4.7 at 0.3, 0.6 at 0.6, and issue 8's
+    # map goal was met on 19 of 25 runs (18 without; session 9, issue 8's note). 0: off.
+    common_slide_sigma_m: float = 0.004
     # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
     # has slipped: it leaves the fit and is anchored again where it now is. Off by default:
     # at 5 mm, optimised ATE 0.324 -> 0.299 m (friction 0.1) and 0.037 -> 0.032 m (0.3/0.6,
@@ -114,6 +132,9 @@ class MotionModelConfig:
                 "slip_sigma_per_fit_residual must be a finite number >= 0, got "
                 f"{self.slip_sigma_per_fit_residual!r}"
             )
+        slide = self.common_slide_sigma_m
+        if not (slide >= 0 and math.isfinite(slide)):
+            raise ValueError(f"common_slide_sigma_m must be a finite number >= 0, got {slide!r}")
         if not self.slip_reject_m > 0:
             raise ValueError(f"slip_reject_m must be > 0 (inf: never), got {self.slip_reject_m!r}")
         if self.window < 2 or self.min_hold < 1 or self.neighbourhood < 0 or self.max_average < 1:
@@ -187,7 +208,29 @@ class MotionEstimate:
         joint_cov = self._propagator.joint_pose_covariance(i0, i1)  # (6, 6): [T_i0, T_i1]
         jac = _relative_error_jacobian(self.poses[i0], self.poses[i1])
         cov = jac @ joint_cov @ jac.T
-        return rel, 0.5 * (cov + cov.T)
+        cov = 0.5 * (cov + cov.T) + common_slide_covariance(rel, self.config.common_slide_sigma_m)
+        return rel, cov
+
+
+# Bends sharper than this (1/m) do not couple a slide into the heading more: a short chord
+# with some turning (e.g. a hand-over's jitter) must not claim a huge heading slide.
+_MAX_SLIDE_CURVATURE = 5.0
+
+
+def common_slide_covariance(rel: np.ndarray, sigma_m: float) -> np.ndarray:
+    """Covariance of the whole body sliding along its path by ``sigma_m`` per sqrt(m) of the
+    chord of ``rel`` (the relative pose of an odometry span): the slide is along the chord
+    and, where the span turns, along the arc, so the heading turns with it by the chord's mean
+    curvature. Written, like `odometry`'s covariance, in the frame of the span's end pose."""
+    rel = np.asarray(rel, dtype=float)
+    chord = math.hypot(rel[0], rel[1])
+    if sigma_m == 0.0 or chord == 0.0:
+        return np.zeros((3, 3))
+    c, s = math.cos(rel[2]), math.sin(rel[2])
+    ux, uy = rel[0] / chord, rel[1] / chord
+    kappa = min(max(rel[2] / chord, -_MAX_SLIDE_CURVATURE), _MAX_SLIDE_CURVATURE)
+    v = np.array([c * ux + s * uy, -s * ux + c * uy, kappa])
+    return sigma_m**2 * chord * np.outer(v, v)
 
 
 def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate:

@@ -42,3 +42,15 @@ def test_with_ground_truth_errors_and_both_free_space_figures():
 def test_an_undefined_free_space_figure_is_left_out():
     report = {**BASE, "free_space_iou_raw": None, "free_space_iou_optimised": 0.8}
     assert "IoU" not in summary_line(report)
+
+
+def test_the_graphs_own_uncertainty_of_the_far_end_is_said_without_ground_truth():
+    report = {
+        **BASE,
+        "final_node_position_sigma_m": 0.0634,
+        "final_node_heading_sigma_rad": 0.00651,
+    }
+    assert summary_line(report) == (
+        "100 samples over 12.0 s; 3 stable poses; 2 matches accepted, 1 rejected; path 1.50 m; "
+        "last node 1-sigma 0.063 m, 6.5 mrad"
+    )

@@ -194,7 +194,9 @@ def _noise_study(curvature: float, draws: int, cycles: int) -> dict[float, dict]
             )
             # the default continuous hand-over included: its moved world positions are part
             # of the covariance replay (the pose NEES mean was ~5.3 before they were)
-            est = estimate_motion(s.run, MotionModelConfig(slip_sigma_m=0.0))
+            # white joint noise only: no anchor slip, no common slide of the body either
+            cfg = MotionModelConfig(slip_sigma_m=0.0, common_slide_sigma_m=0.0)
+            est = estimate_motion(s.run, cfg)
             handovers.append(int(est.handed_over.sum()))
             n = len(est.t)
             e = _pose_error(est.poses[-1], s.true_poses[-1])

@@ -36,9 +36,13 @@ def _window_noise_estimate(g: np.lib.npyio.NpzFile, cfg: MotionModelConfig) -> f
 
 
 CONFIGS = {
-    "default": None,  # the defaults then: estimated joint noise, no continuous hand-over
+    "default": None,  # the defaults then: estimated joint noise, no hand-over, no common slide
     "fixed": MotionModelConfig(
-        joint_noise_rad=0.002, checkpoint_every=64, max_average=8, continuous_handover=False
+        joint_noise_rad=0.002,
+        checkpoint_every=64,
+        max_average=8,
+        continuous_handover=False,
+        common_slide_sigma_m=0.0,
     ),
 }
 
@@ -49,7 +53,9 @@ def test_odometry_equals_the_pre_speed_work_numbers_bitwise(name: str) -> None:
     ref = np.load(DATA / "motion_model_odometry_bits.npz")
     run = SimpleNamespace(t=g["t"], measured=g["measured"], mask=g["mask"], robot=RobotModel())
     cfg = CONFIGS[name] or MotionModelConfig(
-        joint_noise_rad=_window_noise_estimate(g, MotionModelConfig()), continuous_handover=False
+        joint_noise_rad=_window_noise_estimate(g, MotionModelConfig()),
+        continuous_handover=False,
+        common_slide_sigma_m=0.0,  # added after the kernel's propagation, which is held here
     )
     m = estimate_motion(run, cfg)
     nodes = ref[f"{name}_nodes"]

@@ -32,6 +32,7 @@ CONFIGS = {
         slip_reject_m=math.inf,
         slip_sigma_per_fit_residual=0.0,
         continuous_handover=False,
+        common_slide_sigma_m=0.0,
     ),
     "fixed": MotionModelConfig(
         joint_noise_rad=0.002,
@@ -42,6 +43,7 @@ CONFIGS = {
         slip_reject_m=math.inf,
         slip_sigma_per_fit_residual=0.0,
         continuous_handover=False,
+        common_slide_sigma_m=0.0,
     ),
 }
 

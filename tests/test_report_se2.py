@@ -47,6 +47,10 @@ def _case(heading_error: float):
         free_space_optimised=free,
         contacts_raw=contacts,
         contacts_optimised=contacts,
+        node_samples=np.arange(0, t.size, 50),
+        node_poses_optimised=est[::50],
+        # marginals of 1 deg and 0.1 m (body frame) at every node
+        node_covariances=np.repeat(np.diag([0.01, 0.01, math.radians(1.0) ** 2])[None], 7, 0),
     )
     return result, gt
 
@@ -61,6 +65,8 @@ def test_a_rigidly_turned_map_is_exact_after_the_fit_and_not_before():
         assert out[f"free_space_iou_{name}"] < 0.75
         assert out[f"contact_precision_{name}"] < 1.0
     assert out["ate_rmse_se2_optimised_m"] == pytest.approx(0.0, abs=1e-9)
+    # every node's heading is 3 sigma off
+    assert out["nees_heading_optimised"] == pytest.approx(9.0)
 
 
 def test_without_error_both_frames_agree():
