@@ -1,6 +1,7 @@
 """Map-product figures (issue 8) for recorded runs: free-space IoU, contacts, coverage.
 
 Usage: .venv/bin/python bench/map_products.py LOG.mcap [LOG.mcap ...] [--json OUT.json]
+       [--set section.key=value ...]  (e.g. motion_model.common_slide_sigma_m=0: before session 9)
 (latest: bench/results/map_products.json, the three 20 m logs of /work/runs/logs)
 
 Runs the whole reconstruction (``proprioslam.pipeline.run``) on each log and prints raw vs
@@ -19,6 +20,12 @@ import argparse
 import sys
 import time
 
+CONSISTENCY_KEYS = (
+    "final_node_position_sigma_m",
+    "final_node_heading_sigma_rad",
+    "nees_heading_optimised",
+    "nees_position_optimised",
+)
 KEYS = (
     "free_space_iou",
     "area_outside_tube_m2",
@@ -66,19 +73,27 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="+")
     ap.add_argument("--json", help="also write the rows here")
+    ap.add_argument("--set", action="append", default=[], help="section.key=value override")
     args = ap.parse_args(argv)
-    from proprioslam import pipeline
+    from estimator_quality import apply_overrides
 
+    from proprioslam import pipeline
+    from proprioslam.config import MapConfig
+
+    cfg = apply_overrides(MapConfig(), args.set)
     rows = []
     for log in args.logs:
         start = time.perf_counter()
-        res = pipeline.run(log)
+        res = pipeline.run(log, cfg)
         ev = res.evaluation
+        report = res.report()
         row = {"log": log, "wall_s": round(time.perf_counter() - start, 1)}
         row["n_contacts"] = int(len(res.contacts))
         row["duration_s"] = float(res.run.t[-1] - res.run.t[0])
         for k in ("termination_error_raw_m", "termination_error_optimised_m"):
             row[k] = ev.get(k)
+        for k in CONSISTENCY_KEYS:  # the graph's own sigmas, and whether they cover its errors
+            row[k] = report.get(k)
         for k in KEYS:
             for est in ("raw", "optimised", "se2_raw", "se2_optimised"):
                 row[f"{k}_{est}"] = ev.get(f"{k}_{est}")
@@ -100,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             f"optimised {row['termination_error_optimised_m']:.3f} m; "
             f"self-occupancy {row['timing_self_occupancy_s']} s, wall {row['wall_s']} s"
         )
+        print("  " + ", ".join(f"{k} {_f(row[k])}" for k in CONSISTENCY_KEYS))
         sys.stdout.flush()
     for frame, suffix in (("first-pose frame", "optimised"), ("after SE(2) fit", "se2_optimised")):
         met = sum(goal_met(r, suffix) for r in rows)
