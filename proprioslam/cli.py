@@ -538,7 +538,14 @@ def sweep_command(
 
     from proprioslam.atomic import make_parent
     from proprioslam.config import ConfigError, load_config
-    from proprioslam.sweep import SweepError, make_grid, parse_values, run_sweep, summarise
+    from proprioslam.sweep import (
+        SweepError,
+        make_grid,
+        missing_logs,
+        parse_values,
+        run_sweep,
+        summarise,
+    )
     from sim.experiment import record_and_map  # lazily: only `record` and `sweep` run physics
 
     try:
@@ -554,6 +561,11 @@ def sweep_command(
         specs = make_grid(param, parse_values(values), seeds, length)
     except SweepError as exc:
         fail(str(exc))
+    if remap and (missing := missing_logs(specs, out)):
+        fail(
+            f"--remap maps recorded runs only: {len(missing)} of {len(specs)} have no log in "
+            f"{out / 'runs'} (first: {missing[0].name}); run the sweep without --remap to record"
+        )
     make_parent(out / "sweep.json")  # an unwritable --out is said before the progress bar
     console = Console(stderr=True)
     columns = ("{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())

@@ -44,6 +44,7 @@ PARAMETER_LABELS = {
 }
 ROW_FILE = "row.json"
 RESULTS_FILE = "results.csv"
+LOG_FILE = "run.mcap"  # each run's log in its folder: what `--remap` maps again
 LEAD_COLUMNS = ("parameter", "value", "seed", "length_m", "status", "wall_time_s")
 
 
@@ -210,6 +211,12 @@ Progress = Callable[[int, int, dict[str, Any], bool], None]
 def _one_map_worker() -> None:
     """Sweep job initialiser: this job's maps use one process (see `run_sweep`)."""
     os.environ["PROPRIOSLAM_WORKERS"] = "1"
+
+
+def missing_logs(specs: Sequence[RunSpec], out: str | Path) -> list[RunSpec]:
+    """The runs of ``specs`` that have no recorded log under ``out``: a `--remap` of them
+    would simulate, which is what the user asked not to do."""
+    return [s for s in specs if not (Path(out) / "runs" / s.name / LOG_FILE).is_file()]
 
 
 def run_sweep(

@@ -15,7 +15,7 @@ from proprioslam.config import MapConfig
 from proprioslam.pipeline import run as map_run
 from proprioslam.pipeline import write_outputs
 from proprioslam.robot import RobotModel
-from proprioslam.sweep import PARAMETERS, RunSpec, write_json
+from proprioslam.sweep import LOG_FILE, PARAMETERS, RunSpec, write_json
 from sim.gait import GaitConfig
 from sim.recorder import record
 from sim.tube import TubeConfig
@@ -23,7 +23,7 @@ from sim.world import SimConfig
 
 
 def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None) -> dict[str, Any]:
-    """The real run: simulate the spec into `run.mcap`, then map it into `map/` with `config`.
+    """The real run: simulate the spec into `run.mcap` (`LOG_FILE`), then map it into `map/`.
 
     A complete `run.mcap` (the recorder renames it into place on close) is reused, so a sweep
     interrupted while mapping does not simulate again, and `sweep --remap` maps recorded runs
@@ -33,7 +33,7 @@ def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None
     tube_kw: dict[str, Any] = {"seed": spec.seed, "length": spec.length}
     robot_kw: dict[str, Any] = {}
     (tube_kw if section == "tube" else robot_kw)[field_name] = spec.value
-    log = run_dir / "run.mcap"
+    log = run_dir / LOG_FILE
     sim_info: dict[str, Any] = {}
     if not log.is_file():
         _, result = record(

@@ -245,3 +245,25 @@ def test_parallel_jobs_map_in_one_process_each_unless_told(
     specs = sweep.make_grid("wall-friction", [0.1, 0.3], [0], 20.0)
     rows = sweep.run_sweep(specs, tmp_path, jobs=jobs, run_one=_report_workers_setting)
     assert [r["workers_env"] for r in rows] == [expected, expected]
+
+
+def test_remap_without_recorded_logs_simulates_nothing(tmp_path: Path, capsys) -> None:
+    """`--remap` on the wrong folder must not start hours of simulation: one line, exit 1."""
+    out = tmp_path / "not_a_sweep"
+    out.mkdir()
+    args = ("--param", "wall-friction", "--values", "0.9,0.3", "--tubes", "1", "--length", "1")
+    res = run_cli(capsys, "sweep", *args, "--out", out, "--remap")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert res.output.strip().splitlines() == [
+        f"error: --remap maps recorded runs only: 2 of 2 have no log in {out / 'runs'} "
+        "(first: wall-friction_0.9_L1_seed0); run the sweep without --remap to record"
+    ]
+    assert list(out.iterdir()) == []
+
+
+def test_missing_logs_are_the_runs_without_a_log(tmp_path: Path) -> None:
+    specs = sweep.make_grid("wall-friction", [0.9], range(3), 1.0)
+    (tmp_path / "runs" / specs[1].name).mkdir(parents=True)
+    (tmp_path / "runs" / specs[1].name / sweep.LOG_FILE).write_bytes(b"log")
+    (tmp_path / "runs" / specs[2].name).mkdir(parents=True)  # a folder, but no log in it
+    assert sweep.missing_logs(specs, tmp_path) == [specs[0], specs[2]]
