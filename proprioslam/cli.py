@@ -471,14 +471,10 @@ def summary_line(report: dict) -> str:
         f"{report['n_matches']} matches accepted, {report['n_matches_rejected']} rejected",
         f"path {report['path_length_raw_m']:.2f} m",
     ]
-    if report.get("final_node_position_sigma_m") is not None:
+    sigmas = [report.get(f"final_node_{k}") for k in ("position_sigma_m", "heading_sigma_rad")]
+    if None not in sigmas:
         # no ground truth needed: how far the map's far end may be off, by the graph's account
-        parts.append(
-            "last node 1-sigma {:.3f} m, {:.1f} mrad".format(
-                report["final_node_position_sigma_m"],
-                1e3 * report["final_node_heading_sigma_rad"],
-            )
-        )
+        parts.append(f"last node 1-sigma {sigmas[0]:.3f} m, {1e3 * sigmas[1]:.1f} mrad")
     if "termination_error_raw_m" in report:
         parts.append(
             "termination error raw {:.3f} m -> optimised {:.3f} m".format(

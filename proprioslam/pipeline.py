@@ -135,10 +135,8 @@ class Result:
             # The optimised graph's own 1-sigma for where the map's far end is (its last node,
             # first-pose frame): drift that no factor could see shows here, without ground
             # truth. With it, nees_*_optimised say whether these sigmas are honest
-            "final_node_position_sigma_m": float(
-                math.sqrt(np.trace(self.node_covariances[-1][:2, :2]))
-            ),
-            "final_node_heading_sigma_rad": float(math.sqrt(self.node_covariances[-1][2, 2])),
+            "final_node_position_sigma_m": _sigma(np.trace(self.node_covariances[-1][:2, :2])),
+            "final_node_heading_sigma_rad": _sigma(self.node_covariances[-1][2, 2]),
             "n_contacts": int(self.contacts.points.shape[0]),
             "truncated_log": bool(self.run.truncated),
             "warnings": list(self.run.warnings),
@@ -148,6 +146,12 @@ class Result:
         }
         report.update(self.evaluation)
         return report
+
+
+def _sigma(variance: float) -> float | None:
+    """A standard deviation for report.json: None where the variance is not a usable one."""
+    variance = float(variance)
+    return math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else None
 
 
 @contextmanager

@@ -54,3 +54,8 @@ def test_the_graphs_own_uncertainty_of_the_far_end_is_said_without_ground_truth(
         "100 samples over 12.0 s; 3 stable poses; 2 matches accepted, 1 rejected; path 1.50 m; "
         "last node 1-sigma 0.063 m, 6.5 mrad"
     )
+
+
+def test_an_unusable_sigma_leaves_the_uncertainty_out():
+    report = {**BASE, "final_node_position_sigma_m": 0.06, "final_node_heading_sigma_rad": None}
+    assert "1-sigma" not in summary_line(report)
