@@ -92,7 +92,7 @@ class MotionModelConfig:
     # the arc (the heading turning with it), is added to every `odometry()` covariance (not to
     # `pose_covariance`). Without it the optimised nodes' position NEES (2 if honest) was
     # 5.9-8.8 at friction 0.9 and 8-42 at 0.3/0.6 (medians of five-run sets); at 0.004 (chosen
-    # on friction 0.9 seeds 0-4: 2.1) 0.7-1.7 at 0.9, 4.7 at 0.3, 0.6 at 0.6, and issue 8's
+    # on friction 0.9 seeds 0-4: 2.1) 0.7-2.1 at 0.9, 4.7 at 0.3, 0.6 at 0.6, and issue 8's
     # map goal was met on 19 of 25 runs (18 without; session 9, issue 8's note). 0: off.
     common_slide_sigma_m: float = 0.004
     # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
