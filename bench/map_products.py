@@ -85,15 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     for log in args.logs:
         start = time.perf_counter()
         res = pipeline.run(log, cfg)
-        ev = res.evaluation
-        report = res.report()
+        ev = res.report()  # the evaluation's figures and the estimator's own
         row = {"log": log, "wall_s": round(time.perf_counter() - start, 1)}
         row["n_contacts"] = int(len(res.contacts))
         row["duration_s"] = float(res.run.t[-1] - res.run.t[0])
         for k in ("termination_error_raw_m", "termination_error_optimised_m"):
             row[k] = ev.get(k)
         for k in CONSISTENCY_KEYS:  # the graph's own sigmas, and whether they cover its errors
-            row[k] = report.get(k)
+            row[k] = ev.get(k)
         for k in KEYS:
             for est in ("raw", "optimised", "se2_raw", "se2_optimised"):
                 row[f"{k}_{est}"] = ev.get(f"{k}_{est}")

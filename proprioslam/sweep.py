@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from proprioslam.atomic import atomic_write_text, output_error
+from proprioslam.atomic import atomic_write_text, make_parent
 from proprioslam.compare import REPORT_KEYS, flatten_report, save_figure
 
 # Swept parameter -> (config it belongs to, field name). The paper's Fig. 10 a-c.
@@ -238,10 +238,7 @@ def run_sweep(
     if jobs < 1:
         raise SweepError(f"--jobs must be at least 1, got {jobs}")
     out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise output_error(out / "sweep.json", exc) from exc
+    make_parent(out / "sweep.json")
     write_json(out / "sweep.json", {"runs": [asdict(s) for s in specs], "n_runs": len(specs)})
     rows: list[dict[str, Any] | None] = [None] * len(specs)
     pending: list[int] = []
