@@ -95,6 +95,12 @@ class MotionModelConfig:
     # on friction 0.9 seeds 0-4: 2.1) 0.7-2.1 at 0.9, 4.7 at 0.3, 0.6 at 0.6, and issue 8's
     # map goal was met on 19 of 25 runs (18 without; session 9, issue 8's note). 0: off.
     common_slide_sigma_m: float = 0.004
+    # ... times the run's slip term over `slip_sigma_m` (>= 1; see slip_sigma_per_fit_residual):
+    # where anchors slip more the body slides more. It changes only runs whose fit residual
+    # raised the slip term: friction 0.1 (three 20 m runs) IoU 0.667 -> 0.790, precision
+    # 0.597 -> 0.683, TE 0.379 -> 0.248 m, node position NEES median 81 -> 3.9; 0.3 (five) NEES
+    # 4.7 -> 3.1, maps within 0.006; 0.6-0.9 (20) 8 runs move, IoU within 0.002 (session 9)
+    common_slide_follows_slip: bool = True
     # an established reference point whose fit residual exceeds this (with >= 3 in the fit)
     # has slipped: it leaves the fit and is anchored again where it now is. Off by default:
     # at 5 mm, optimised ATE 0.324 -> 0.299 m (friction 0.1) and 0.037 -> 0.032 m (0.3/0.6,
@@ -184,6 +190,14 @@ class MotionEstimate:
     _propagator: _Propagator = field(repr=False)
 
     @property
+    def common_slide_sigma_m(self) -> float:
+        """This run's common slide (`common_slide_sigma_m`), grown as its slip term was."""
+        cfg = self.config
+        if not cfg.common_slide_follows_slip or cfg.slip_sigma_m <= 0:
+            return cfg.common_slide_sigma_m
+        return cfg.common_slide_sigma_m * max(1.0, self.slip_sigma_m / cfg.slip_sigma_m)
+
+    @property
     def n_reference_points(self) -> int:
         return len(self.reference_points)
 
@@ -208,7 +222,7 @@ class MotionEstimate:
         joint_cov = self._propagator.joint_pose_covariance(i0, i1)  # (6, 6): [T_i0, T_i1]
         jac = _relative_error_jacobian(self.poses[i0], self.poses[i1])
         cov = jac @ joint_cov @ jac.T
-        cov = 0.5 * (cov + cov.T) + common_slide_covariance(rel, self.config.common_slide_sigma_m)
+        cov = 0.5 * (cov + cov.T) + common_slide_covariance(rel, self.common_slide_sigma_m)
         return rel, cov
 
 

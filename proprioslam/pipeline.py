@@ -116,6 +116,7 @@ class Result:
             # fixes them): the first thing to look at when its NEES is off
             "joint_noise_rad": float(self.motion.joint_noise_rad),
             "slip_sigma_m": float(self.motion.slip_sigma_m),
+            "common_slide_sigma_m": float(self.motion.common_slide_sigma_m),
             "n_stable_poses": len(self.stable_poses),
             "n_nodes": int(self.node_samples.size),
             "n_matches": len(accepted),

@@ -62,7 +62,9 @@ def test_the_odometry_carries_it_on_top_of_the_propagated_covariance() -> None:
         rel, cov = with_slide.odometry(i0, i1)
         rel0, cov0 = without.odometry(i0, i1)
         np.testing.assert_array_equal(rel, rel0)  # the estimate itself is unchanged
-        np.testing.assert_allclose(cov - cov0, common_slide_covariance(rel, SIGMA), atol=1e-18)
+        slide = with_slide.common_slide_sigma_m  # SIGMA, or more if this run's anchors slipped
+        assert slide >= SIGMA
+        np.testing.assert_allclose(cov - cov0, common_slide_covariance(rel, slide), atol=1e-18)
     np.testing.assert_array_equal(with_slide.pose_covariance(n - 1), without.pose_covariance(n - 1))
 
 

@@ -82,3 +82,33 @@ def test_a_slippier_run_gets_a_wider_odometry_covariance() -> None:
     n = len(calm.t)
     assert np.trace(scaled.odometry(0, n - 1)[1]) > np.trace(calm.odometry(0, n - 1)[1])
     np.testing.assert_array_equal(scaled.poses, calm.poses)  # only the covariance changes
+
+
+def test_the_common_slide_grows_with_the_slip_term() -> None:
+    """A run whose anchors disagree gets a larger slip term, and its body's common slide grows
+    by the same factor (unless `common_slide_follows_slip` is off)."""
+    from synthetic_concertina import make_concertina
+
+    from proprioslam.motion_model import common_slide_covariance, estimate_motion
+
+    s = make_concertina(cycles=2, noise_rad=math.radians(0.5), seed=7)
+    calm = estimate_motion(s.run, MotionModelConfig(slip_sigma_per_fit_residual=0.0))
+    slippy_cfg = MotionModelConfig(slip_sigma_per_fit_residual=50.0)
+    slippy = estimate_motion(s.run, slippy_cfg)
+    ratio = slippy.slip_sigma_m / slippy_cfg.slip_sigma_m
+    assert ratio > 1.5
+    assert calm.common_slide_sigma_m == MotionModelConfig().common_slide_sigma_m
+    assert slippy.common_slide_sigma_m == pytest.approx(ratio * slippy_cfg.common_slide_sigma_m)
+    fixed = estimate_motion(
+        s.run, MotionModelConfig(slip_sigma_per_fit_residual=50.0, common_slide_follows_slip=False)
+    )
+    assert fixed.common_slide_sigma_m == slippy_cfg.common_slide_sigma_m
+    n = len(slippy.t)
+    rel, cov = slippy.odometry(0, n - 1)
+    _, cov_fixed = fixed.odometry(0, n - 1)
+    grown = common_slide_covariance(rel, slippy.common_slide_sigma_m)
+    np.testing.assert_allclose(
+        cov - cov_fixed,
+        grown - common_slide_covariance(rel, fixed.common_slide_sigma_m),
+        atol=1e-15,
+    )
