@@ -1,10 +1,15 @@
-"""One way for the benches to write their rows: the command, the UTC date and the rows, whole
-(a temp file renamed into place, so an interrupted bench leaves the previous file)."""
+"""One way for the benches to write their rows: the command, the UTC date, the machine, the
+commit the code was at, and the rows, whole (a temp file renamed into place, so an interrupted
+bench leaves the previous file)."""
 
 from __future__ import annotations
 
 import json
+import os
+import platform
+import subprocess
 import time
+from pathlib import Path
 
 from proprioslam.atomic import atomic_write_text
 
@@ -14,6 +19,31 @@ def write_rows(path: str, script: str, args: list[str], rows: list[dict]) -> Non
     doc = {
         "command": " ".join([script, *args]),
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+        },
+        "commit": _commit(),
         "runs": rows,
     }
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
+
+
+def _commit() -> str | None:
+    """The checkout's commit, with "+dirty" when files differ from it (None outside git)."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
