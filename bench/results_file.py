@@ -31,14 +31,15 @@ def write_rows(path: str, script: str, args: list[str], rows: list[dict]) -> Non
 
 
 def _commit() -> str | None:
-    """The checkout's commit, with "+dirty" when files differ from it (None outside git)."""
+    """The checkout's commit, with "+dirty" when code differs from it (None outside git)."""
     root = Path(__file__).resolve().parents[1]
     try:
         head = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            # results files being rewritten (this bench's, another's) do not change the code
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!bench/results"],
             cwd=root,
             capture_output=True,
             text=True,
