@@ -219,6 +219,8 @@ _RECORD_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("--max-torque", float, "Servo torque limit (N m)."),
     ("--joint-amp-deg", float, "Gait jointAmp (deg)."),
     ("--mask-speed", float, "Mask speed (joints/s)."),
+    ("--gait-interval-deg", float, "Gait: sinusoid phase per joint (deg; paper 45 = 8 a wave)."),
+    ("--peak-distance", float, "Gait: joints between the mask's Gaussian peaks (T; 0.9 n)."),
     ("--dt", float, "Physics time step (s)."),
     ("--solver-iterations", int, "Bullet solver."),
     ("--control-rate", float, "Sample rate (Hz)."),
@@ -618,6 +620,8 @@ def record_command(
     max_torque: float | None = None,
     joint_amp_deg: float | None = None,
     mask_speed: float | None = None,
+    gait_interval_deg: float | None = None,
+    peak_distance: float | None = None,
     dt: float | None = None,
     solver_iterations: int | None = None,
     control_rate: float | None = None,
@@ -682,7 +686,15 @@ def record_command(
                 max_torque=max_torque,
             )
         )
-        gait_cfg = GaitConfig(**given(joint_amp_deg=joint_amp_deg, mask_speed=mask_speed))
+        interval = None if gait_interval_deg is None else math.radians(gait_interval_deg)
+        gait_cfg = GaitConfig(
+            **given(
+                joint_amp_deg=joint_amp_deg,
+                mask_speed=mask_speed,
+                interval=interval,
+                peak_distance=peak_distance,
+            )
+        )
         sim_cfg = SimConfig(
             **given(
                 dt=dt,

@@ -30,3 +30,24 @@ def test_record_passes_only_given_options(
     assert seen["sim"] == SimConfig()
     assert seen["gait"] == GaitConfig()
     assert "ground_truth_rate_hz" not in seen["kwargs"]
+
+
+def test_record_takes_the_gait_interval_in_degrees_and_the_peak_distance(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recorder = pytest.importorskip("sim.recorder")
+    import math
+
+    from sim.gait import GaitConfig
+
+    seen: dict = {}
+
+    def fake_record(out, tube_cfg, robot, gait_cfg, sim_cfg, **kwargs):
+        seen.update(gait=gait_cfg)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(recorder, "record", fake_record)
+    args = ("--gait-interval-deg", "36", "--peak-distance", "30")
+    result = run_cli(capsys, "record", "--out", tmp_path / "r.mcap", *args)
+    assert "stop here" in result.output
+    assert seen["gait"] == GaitConfig(interval=math.radians(36.0), peak_distance=30.0)
