@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 from cli_run import run_cli
 
 
-def test_record_passes_only_given_options(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def stopped_recorder(monkeypatch: pytest.MonkeyPatch) -> dict:
+    """Replace the recorder by one that keeps the configs it was given and stops there."""
     recorder = pytest.importorskip("sim.recorder")
-    from sim.gait import GaitConfig
-    from sim.tube import TubeConfig
-    from sim.world import SimConfig
-
     seen: dict = {}
 
     def fake_record(out, tube_cfg, robot, gait_cfg, sim_cfg, **kwargs):
@@ -23,6 +19,17 @@ def test_record_passes_only_given_options(
         raise ValueError("stop here")
 
     monkeypatch.setattr(recorder, "record", fake_record)
+    return seen
+
+
+def test_record_passes_only_given_options(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    seen = stopped_recorder(monkeypatch)
+    from sim.gait import GaitConfig
+    from sim.tube import TubeConfig
+    from sim.world import SimConfig
+
     out = tmp_path / "run.mcap"
     result = run_cli(capsys, "record", "--out", out, "--seed", "4", "--wall-friction", "0.3")
     assert result.exit_code != 0 and "stop here" in result.output
@@ -35,18 +42,9 @@ def test_record_passes_only_given_options(
 def test_record_takes_the_gait_interval_in_degrees_and_the_peak_distance(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    recorder = pytest.importorskip("sim.recorder")
-    import math
-
+    seen = stopped_recorder(monkeypatch)
     from sim.gait import GaitConfig
 
-    seen: dict = {}
-
-    def fake_record(out, tube_cfg, robot, gait_cfg, sim_cfg, **kwargs):
-        seen.update(gait=gait_cfg)
-        raise ValueError("stop here")
-
-    monkeypatch.setattr(recorder, "record", fake_record)
     args = ("--gait-interval-deg", "36", "--peak-distance", "30")
     result = run_cli(capsys, "record", "--out", tmp_path / "r.mcap", *args)
     assert "stop here" in result.output
