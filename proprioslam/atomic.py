@@ -26,6 +26,7 @@ __all__ = [
     "atomic_write_text",
     "make_parent",
     "output_error",
+    "temp_folder_beside",
     "public_mode",
 ]
 
@@ -57,6 +58,19 @@ def make_parent(target: str | os.PathLike) -> Path:
     except OSError as exc:
         raise output_error(target, exc) from exc
     return parent
+
+
+def temp_folder_beside(target: str | os.PathLike) -> Path:
+    """An empty folder beside ``target`` with ordinary permissions, to be renamed into place
+    once complete (``mkdtemp`` alone makes it private, 0700); an `OutputError` if it cannot be."""
+    target = Path(target)
+    make_parent(target)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    except OSError as exc:
+        raise output_error(target, exc) from exc
+    os.chmod(tmp, public_mode(directory=True))
+    return tmp
 
 
 def public_mode(directory: bool = False) -> int:

@@ -11,7 +11,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -22,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from proprioslam import __version__
-from proprioslam.atomic import make_parent, output_error, public_mode
+from proprioslam.atomic import temp_folder_beside
 from proprioslam.config import MapConfig
 from proprioslam.contact import Contacts, detect_contacts, place_contacts
 from proprioslam.match import Match, contour_bend, gate_against_odometry, match_stable_poses
@@ -499,12 +498,7 @@ def write_outputs(result: Result, out_dir: str | Path, *, force: bool = False) -
     out_dir = Path(out_dir)
     if out_dir.exists() and not force:
         raise FileExistsError(f"output folder exists: {out_dir} (use --force to replace it)")
-    make_parent(out_dir)
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    except OSError as exc:
-        raise output_error(out_dir, exc) from exc
-    os.chmod(tmp, public_mode(directory=True))  # mkdtemp makes 0700; outputs are to be shared
+    tmp = temp_folder_beside(out_dir)
     try:
         start = time.perf_counter()
         export.write_result_layers(tmp, result, trajectories=True)
