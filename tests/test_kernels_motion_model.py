@@ -8,7 +8,7 @@ positions, slip rejection) and `_ref_propagate` (`motion_model._Propagator`'s st
 synthetic with known structure (random-walk bodies, on/off activity runs) plus edge cases:
 one sample, one joint, no anchors, coincident points, repeated values, NaN, zero time steps.
 The end-to-end numbers of the earlier implementations are held by
-tests/test_motion_model_golden.py and tests/test_motion_model_bitwise.py.
+tests/test_motion_model_golden.py and tests/test_motion_model_reference_numbers.py.
 """
 
 from __future__ import annotations
