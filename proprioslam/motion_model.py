@@ -24,7 +24,8 @@ Speed. Both per-sample loops (the trace and the covariance step) live in
 ``kernels/motion_model.pyx``, compiled ahead of time with Cython (no just-in-time compiler to
 import or set up in a short `proprioslam map` process); in plain Python a 20 m log of 15k
 samples would take ~10 s. `tests/test_motion_model_golden.py` and
-`tests/test_motion_model_bitwise.py` hold them to the numbers of the earlier implementations.
+`tests/test_motion_model_reference_numbers.py` hold them to the numbers of the earlier
+implementations.
 """
 
 from __future__ import annotations
