@@ -147,7 +147,10 @@ class Match:
     degenerate: int = 0  # directions (eigenvectors) the contours could not see
     guess: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     innovation_chi2: float = math.nan  # fit vs odometry guess (see gate_against_odometry)
-    odometry_rejected: bool = False  # rejected only because the odometry disagreed
+    # rejected only because the odometry disagreed: the innovation gate, or a fit farther
+    # from the odometry guess than max_shift_m / max_rotation_rad (a match cycle may take it
+    # back, `pipeline.confirm_by_cycles`)
+    odometry_rejected: bool = False
     cycle_confirmed: bool = False  # taken back: other matches agree with it (a slip)
 
 
@@ -1055,7 +1058,16 @@ def match_contours(
         )
     else:
         accepted, reason = True, "ok"
-    extra = {"rms_m": rms, "overlap_m": overlap, "n_evals": n_evals, "degenerate": n_degenerate}
+    # The shift and rotation gates measure the fit against the odometry guess, not against
+    # the contours: a fit that fails only these is one the odometry disagrees with.
+    far_from_guess = reason.startswith(("moved", "turned"))
+    extra = {
+        "rms_m": rms,
+        "overlap_m": overlap,
+        "n_evals": n_evals,
+        "degenerate": n_degenerate,
+        "far_from_guess": far_from_guess,
+    }
     return xi, cov, cost, accepted, reason, extra
 
 
@@ -1107,6 +1119,7 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
         n_evals=info["n_evals"],
         degenerate=info["degenerate"],
         guess=guess.copy(),
+        odometry_rejected=info["far_from_guess"],
     )
 
 

@@ -237,7 +237,7 @@ def match_candidates(
 
 
 def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
-    """Take back matches the odometry gate rejected when other matches close a triangle with
+    """Take back matches the odometry gates rejected when other matches close a triangle with
     them consistently; returns how many were taken back.
 
     Why: the gate assumes the odometry is right within its covariance, but a slip (an anchor
@@ -246,7 +246,10 @@ def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
     (a, b), (b, c) and (a, c) whose fits passed every other check, ``m_ab ⊕ m_bc`` and ``m_ac``
     are compared under their covariances (chi-square, 3 dof, the gate's bound). On a 20 m run
     (seed 9) the three matches across a 43 mrad, 80 mm slip fitted to 3-8 mm and 1 mrad of the
-    truth and were all rejected; the optimised map then kept the slip's heading error.
+    truth and were all rejected; the optimised map then kept the slip's heading error. The
+    shift and rotation gates are odometry gates too: on seed 11 at friction 0.9 a 21 deg
+    odometry turn in one 9 cm step had its three matches rejected as "turned 20.5 deg from the
+    guess"; taken back, the termination error went 0.207 -> 0.042 m.
     """
     fit_ok = {(m.i, m.j): m for m in matches if m.accepted or m.odometry_rejected}
     taken = 0

@@ -232,6 +232,30 @@ def test_bad_fits_are_rejected_with_a_reason():
         match_contours(a, d, guess, MatchConfig(optimiser="simplex"))
 
 
+def test_only_a_fit_far_from_the_guess_counts_as_the_odometry_disagreeing():
+    """Shift and rotation gates compare the fit with the odometry guess, so a match they
+    reject is marked ``odometry_rejected`` (a match cycle may take it back); a fit rejected
+    for its own residual or overlap is not."""
+    tube = TUBES["s_bend"]
+    pa, pd = snake_in_tube(tube, ROBOT, 8.0), snake_in_tube(tube, ROBOT, 8.5)
+    a = SimpleNamespace(index=0, contours=extract_contours(pa.q, ROBOT))
+    d = SimpleNamespace(index=10, contours=extract_contours(pd.q, ROBOT))
+    truth = relative(pa.pose, pd.pose)
+    for cfg, offset, reason in [
+        (MatchConfig(max_shift_m=0.1), np.r_[0.25, 0.0, 0.0], "moved"),
+        (MatchConfig(max_rotation_rad=math.radians(5.0)), np.r_[0, 0, math.radians(8.0)], "turned"),
+    ]:
+        m = match_stable_poses(a, d, truth + offset, cfg)
+        assert not m.accepted and m.reason.startswith(reason) and m.odometry_rejected
+        assert _err(m.rel, truth)[0] < 0.02  # the fit itself found the true pose
+    assert match_stable_poses(a, d, truth, MatchConfig()).odometry_rejected is False
+    far = SimpleNamespace(
+        index=20, contours=extract_contours(snake_in_tube(tube, ROBOT, 10.6).q, ROBOT)
+    )
+    m = match_stable_poses(a, far, relative(pa.pose, snake_in_tube(tube, ROBOT, 10.6).pose))
+    assert not m.accepted and m.reason.startswith("overlap") and not m.odometry_rejected
+
+
 def test_match_stable_poses_and_consecutive_use_the_odometry_guess():
     tube = TUBES["s_bend"]
     postures = [snake_in_tube(tube, ROBOT, u) for u in (8.0, 8.45, 8.9)]

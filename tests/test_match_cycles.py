@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from types import SimpleNamespace
 
-from proprioslam.match import Match, MatchConfig, gate_against_odometry
+import numpy as np
+from synthetic_postures import s_bend, snake_in_tube
+
+from proprioslam.contour import extract_contours
+from proprioslam.match import Match, MatchConfig, gate_against_odometry, match_stable_poses
 from proprioslam.pipeline import confirm_by_cycles
-from proprioslam.robot import relative
+from proprioslam.robot import RobotModel, relative
+
+ROBOT = RobotModel()
 
 COV = np.diag([0.003**2, 0.003**2, 0.002**2])
 TRUTH = {0: np.zeros(3), 1: np.array([0.24, 0.01, 0.02]), 2: np.array([0.49, 0.0, 0.05])}
@@ -48,3 +55,33 @@ def test_a_fit_rejected_for_its_own_reasons_is_not_taken_back() -> None:
     ms[1].reason = "residual rms 0.040 m > 0.030 m"
     assert confirm_by_cycles(ms, 11.34) == 0
     assert not ms[2].accepted
+
+
+def test_matches_that_turned_too_far_from_a_slipped_guess_are_taken_back() -> None:
+    """Seed 11 of the friction-0.9 tubes: the odometry turned 21 deg in one 9 cm step; the
+    matches across it fitted the truth but the 20 deg rotation gate rejected them, and the
+    map kept the error (termination error 0.207 m; 0.042 m once a match cycle takes them
+    back). Here: three postures in an S-bend, the guesses across the second step 21 deg off."""
+    tube = s_bend()
+    postures = [snake_in_tube(tube, ROBOT, u) for u in (8.0, 8.45, 8.9)]
+    poses = [
+        SimpleNamespace(index=10 * i, contours=extract_contours(p.q, ROBOT))
+        for i, p in enumerate(postures)
+    ]
+    slip = np.array([0.06, -0.012, math.radians(21.0)])
+    ms = []
+    for i, j in [(0, 1), (1, 2), (0, 2)]:
+        truth = relative(postures[i].pose, postures[j].pose)
+        guess = truth + (slip if i <= 1 < j else 0.0)
+        m = match_stable_poses(poses[i], poses[j], guess, MatchConfig())
+        m.i, m.j = i, j
+        ms.append(m)
+    assert [m.accepted for m in ms] == [True, False, False]
+    assert all(m.reason.startswith("turned") and m.odometry_rejected for m in ms[1:])
+    assert confirm_by_cycles(ms, 11.34) == 2
+    assert all(m.accepted for m in ms)
+    for m in ms:  # what was taken back is the truth, not the 21 deg guess
+        e = relative(relative(postures[m.i].pose, postures[m.j].pose), m.rel)
+        # these geometric postures fit to 5 mm typically, 72 mm and 1.1 deg at worst
+        # (test_match.py::test_two_stable_poses_in_a_curved_tube); here 7-31 mm
+        assert np.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < math.radians(1.2)
