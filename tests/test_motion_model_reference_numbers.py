@@ -8,11 +8,11 @@ nodes every 37 samples, for the default config and one with fixed noise, short a
 frequent checkpoints. Only how the same additions are scheduled may change, never their order.
 
 Bit for bit holds on the machine the reference was written on (AMD EPYC). On another CPU
-(an Intel Xeon CI runner showed it) numpy's OpenBLAS picks other SIMD kernels, which sum the
-small matrix products in another order, and the covariance differs in its last two or three
-bits. So the comparison is to a few units in the last place of the largest entry: far below
-any change of algorithm (a reordered sum over the run, a dropped term), far above summation
-order.
+(a fresh-clone CI run on an Intel Xeon machine showed it) numpy's OpenBLAS picks other SIMD
+kernels, which sum the small matrix products in another order, and the covariance differs in
+its last two or three bits. So the comparison is to a few units in the last place of the
+largest entry: far below any change of algorithm (a reordered sum over the run, a dropped
+term), far above summation order.
 
 The joint-noise estimate has changed since (second differences instead of the window
 variance); the "default" case pins the noise the code then estimated, computed here the old
