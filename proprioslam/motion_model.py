@@ -7,7 +7,8 @@ at the previous sample and their stored world positions. A newly activated refer
 its world position from that fitted pose applied to its body-frame position, so it inherits the
 information of every anchor active at that moment, not of one chosen neighbour. With a single
 continuing reference point the heading is held and the translation fitted to that point; with
-none the pose is held (a *gap*): the model never invents motion it cannot see.
+none (a *gap*) the body as a whole is held where it was, its shape following the joints: the
+model never invents motion it cannot see (`MotionModelConfig.gap_motion`).
 
 Uncertainty. The estimate is a chain of linear-least-squares fits, so its errors are propagated
 to first order along the same chain: the state is the error of the last pose plus the errors of
@@ -126,8 +127,17 @@ class MotionModelConfig:
     # 5.3 before it was modelled); ten 20 m runs, odometry NEES median 2.0-3.9 per run.
     continuous_handover: bool = True
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
-    gap_sigma_m: float = 0.05  # held pose in a gap, metres per sqrt(s)
-    gap_sigma_rad: float = 0.05  # held pose in a gap, rad per sqrt(s)
+    # What a gap (no anchor) holds still: "still_body", the body as a whole (each sample's
+    # pose is the one that moves all joints least from the previous sample's placement), or
+    # "hold", the robot pose (the middle segment; the rest of the body then swings about it
+    # as the joints move). On 26 20 m runs (session 10) the only two gaps, 0.19 and 0.25 s
+    # long (friction 0.9 seeds 19, 11), turned the middle segment 234 and 317 mrad; held, the
+    # odometry kept all of it, the still body was 2.9 mrad off: raw termination error 1.867 ->
+    # 0.292 and 0.268 -> 0.072 m, optimised IoU 0.858 -> 0.898 and 0.879 -> 0.944. The other
+    # 24 runs moved by at most 0.001 IoU (their first samples, before any anchor, are a gap).
+    gap_motion: str = "still_body"
+    gap_sigma_m: float = 0.05  # pose in a gap, metres per sqrt(s)
+    gap_sigma_rad: float = 0.05  # pose in a gap, rad per sqrt(s)
     checkpoint_every: int = 256  # samples between stored covariance states (odometry restarts)
 
     def __post_init__(self) -> None:
@@ -148,6 +158,8 @@ class MotionModelConfig:
             raise ValueError(
                 "window must be >= 2, min_hold and max_average >= 1, neighbourhood >= 0"
             )
+        if self.gap_motion not in ("still_body", "hold"):
+            raise ValueError(f"gap_motion must be 'still_body' or 'hold', got {self.gap_motion!r}")
         for name in ("variance_threshold", "checkpoint_every"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"motion model {name} must be positive")
@@ -263,7 +275,10 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
     active = detect_reference_points(q, run.mask, cfg)
     body = robot.joint_positions(q)  # (N, J, 2)
 
-    tr = _trace(t, body, active, cfg.max_average, cfg.slip_reject_m, cfg.continuous_handover)
+    tr = _trace(
+        t, body, active, cfg.max_average, cfg.slip_reject_m, cfg.continuous_handover,
+        still_body_gaps=cfg.gap_motion == "still_body",
+    )  # fmt: skip
     poses, gap = tr.poses, tr.gap
     any_active = np.flatnonzero(active.any(axis=1))
     n_warmup = int(any_active[0]) if any_active.size else len(t)
@@ -357,6 +372,7 @@ def _trace(
     max_average: int,
     slip_reject_m: float = math.inf,
     continuous_handover: bool = False,
+    still_body_gaps: bool = False,
 ) -> _Trace:
     """The sequential part: poses from established anchors, world positions for new ones.
 
@@ -367,7 +383,9 @@ def _trace(
     an established point drops out or fewer than two remain. With no established anchor a new
     point is established at once. An established point that disagrees with the fit of the
     others by more than ``slip_reject_m`` (three or more in the fit) has slipped: it leaves
-    the fit and becomes tentative again, re-averaged from where it now is. The loop itself is
+    the fit and becomes tentative again, re-averaged from where it now is. In a gap (no
+    established point) the pose is held, or with ``still_body_gaps`` fitted so that the body
+    as a whole stays where the previous sample put it. The loop itself is
     compiled (`trace` in ``kernels/motion_model.pyx``).
     """
     n, nj = active.shape
@@ -388,7 +406,7 @@ def _trace(
         np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
         out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
         out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
-        bool(continuous_handover), out.handed_over,
+        bool(continuous_handover), out.handed_over, bool(still_body_gaps),
     )  # fmt: skip
     t = np.asarray(t, dtype=float)
     out.reference_points = [

@@ -86,7 +86,30 @@ def _ref_inv3(h: np.ndarray) -> np.ndarray:
     return np.array([[a[r + 3 * c] for c in range(3)] for r in range(3)])
 
 
-def _ref_trace(body, active, max_average, slip_reject):
+def _ref_still(b, i, pose, nj):
+    """A gap's still body: Kabsch of sample i's joints onto where ``pose`` put sample i-1's."""
+    c0, s0 = math.cos(pose[0][2]), math.sin(pose[0][2])
+    x0, y0 = pose[0][0], pose[0][1]
+    bx = by = wx = wy = 0.0
+    for j in range(nj):
+        bx += b[i][j][0]
+        by += b[i][j][1]
+        wx += c0 * b[i - 1][j][0] - s0 * b[i - 1][j][1] + x0
+        wy += s0 * b[i - 1][j][0] + c0 * b[i - 1][j][1] + y0
+    bx, by, wx, wy = bx / nj, by / nj, wx / nj, wy / nj
+    sn = cs = 0.0
+    for j in range(nj):
+        ux, uy = b[i][j][0] - bx, b[i][j][1] - by
+        vx = c0 * b[i - 1][j][0] - s0 * b[i - 1][j][1] + x0 - wx
+        vy = s0 * b[i - 1][j][0] + c0 * b[i - 1][j][1] + y0 - wy
+        sn += ux * vy - uy * vx
+        cs += ux * vx + uy * vy
+    th = math.atan2(sn, cs)
+    c, s = math.cos(th), math.sin(th)
+    return wx - (c * bx - s * by), wy - (s * bx + c * by), th
+
+
+def _ref_trace(body, active, max_average, slip_reject, still_body=False):
     """`_trace`'s rule, one sample at a time: returns the kernel's output arrays."""
     n, nj = active.shape
     n_events = int(active[0].sum() + (active[1:] & ~active[:-1]).sum()) if n else 0
@@ -161,7 +184,10 @@ def _ref_trace(body, active, max_average, slip_reject):
             py = world[j][1] - (s * b[i][j][0] + c * b[i][j][1])
             single[i] = True
         else:
-            px, py, th = (float(v) for v in poses[i - 1])
+            if still_body and nj >= 2:
+                px, py, th = _ref_still(b, i, [[float(v) for v in poses[i - 1]]], nj)
+            else:
+                px, py, th = (float(v) for v in poses[i - 1])
             gap[i] = True
         th = (th + math.pi) % (2.0 * math.pi) - math.pi
         poses[i] = px, py, th
@@ -355,11 +381,11 @@ def _outputs(n, nj, n_events):
     ]  # fmt: skip
 
 
-def _kernel_trace(body, active, max_average, slip_reject):
+def _kernel_trace(body, active, max_average, slip_reject, still_body=False):
     n, nj = active.shape
     n_events = int(active[0].sum() + (active[1:] & ~active[:-1]).sum()) if n else 0
     o = _outputs(n, nj, n_events)
-    K.trace(body, active, max_average, slip_reject, *o)
+    K.trace(body, active, max_average, slip_reject, *o, still_body_gaps=still_body)
     return o
 
 
@@ -470,11 +496,14 @@ def test_inv3_pivots_and_errors() -> None:
         (60, 4, 0.0, 24, math.inf),  # activity never changes
     ],
 )
-def test_trace_equals_the_reference_bitwise(n, nj, flip, max_average, slip_reject) -> None:
+@pytest.mark.parametrize("still_body", [False, True])
+def test_trace_equals_the_reference_bitwise(
+    n, nj, flip, max_average, slip_reject, still_body
+) -> None:
     rng = np.random.default_rng(n * 100 + nj)
     body, active = _synthetic(rng, n, nj, flip)
-    ref = _ref_trace(body, active, max_average, slip_reject)
-    new = _kernel_trace(body, active, max_average, slip_reject)
+    ref = _ref_trace(body, active, max_average, slip_reject, still_body)
+    new = _kernel_trace(body, active, max_average, slip_reject, still_body)
     for k, (a, b) in enumerate(zip(ref, new, strict=True)):
         assert _same(a, b), k
     if slip_reject == 0.004:
@@ -498,6 +527,41 @@ def test_trace_edge_inputs_bitwise() -> None:
     none = np.zeros_like(active)  # no anchor at all: the pose is held at the origin
     new = _kernel_trace(body, none, 4, math.inf)
     assert not new[0].any() and new[1][1:].all() and len(new[9]) == 0
+    for name, b in cases.items():  # the still body's fit on the same degenerate bodies
+        ref = _ref_trace(b, none, 4, math.inf, True)
+        new = _kernel_trace(b, none, 4, math.inf, True)
+        for k, (x, y) in enumerate(zip(ref, new, strict=True)):
+            assert _same(x, y), (name, k)
+
+
+def test_a_gap_holds_the_body_still_while_its_shape_changes() -> None:
+    """Known answer: a body lying still in the world while its joints move, seen in the frame
+    of a middle segment that turns by up to 0.3 rad. With no anchor, the still-body rule
+    recovers that turn and keeps every joint where it was; holding the pose keeps none of it."""
+    n, nj, mid = 30, 9, 4
+    rest = np.c_[np.linspace(-0.6, 0.6, nj), 0.05 * np.sin(np.linspace(0, 3, nj))]
+    turn = np.linspace(0.0, 0.3, n)
+    world = np.repeat(rest[None], n, axis=0)  # the truth: every joint still
+    # the shape change is a rotation of the whole body about the middle joint
+    pose_true = np.c_[np.repeat(rest[mid][None], n, axis=0), turn]
+    body = np.empty((n, nj, 2))
+    for i in range(n):
+        c, s = math.cos(turn[i]), math.sin(turn[i])
+        body[i] = (world[i] - pose_true[i, :2]) @ np.array([[c, -s], [s, c]])
+    body = np.ascontiguousarray(body)
+    none = np.zeros((n, nj), bool)
+    still = _kernel_trace(body, none, 4, math.inf, True)[0]
+    held = _kernel_trace(body, none, 4, math.inf, False)[0]
+    rel = still[:, 2] - still[0, 2]
+    np.testing.assert_allclose(rel, turn, atol=1e-12)
+    placed = np.einsum("nij,nkj->nki", _rot(still[:, 2]), body) + still[:, None, :2]
+    np.testing.assert_allclose(placed, placed[0][None].repeat(n, axis=0), atol=1e-12)
+    assert np.all(held == 0.0)
+
+
+def _rot(th: np.ndarray) -> np.ndarray:
+    c, s = np.cos(th), np.sin(th)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def test_trace_through_the_module_keeps_its_outputs() -> None:

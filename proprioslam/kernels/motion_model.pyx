@@ -190,6 +190,35 @@ cdef inline void _fit(
     px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
 
 
+@cython.cdivision(True)
+cdef inline void _fit_still(
+    const double[:, :, ::1] body, Py_ssize_t i, const double[:, ::1] poses, Py_ssize_t nj,
+    double* px, double* py, double* th,
+) noexcept:
+    """The pose that moves sample i's body (every joint) least from where sample i - 1's pose
+    put it: 2-D Kabsch of ``body[i]`` onto ``poses[i - 1] * body[i - 1]`` (a gap's rule)."""
+    cdef Py_ssize_t j
+    cdef double c0 = cos(poses[i - 1, 2]), s0 = sin(poses[i - 1, 2])
+    cdef double x0 = poses[i - 1, 0], y0 = poses[i - 1, 1]
+    cdef double bx = 0.0, by = 0.0, wx = 0.0, wy = 0.0, sn = 0.0, cs = 0.0
+    cdef double ux, uy, vx, vy, c, s
+    for j in range(nj):
+        bx += body[i, j, 0]
+        by += body[i, j, 1]
+        wx += c0 * body[i - 1, j, 0] - s0 * body[i - 1, j, 1] + x0
+        wy += s0 * body[i - 1, j, 0] + c0 * body[i - 1, j, 1] + y0
+    bx, by, wx, wy = bx / nj, by / nj, wx / nj, wy / nj
+    for j in range(nj):
+        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
+        vx = c0 * body[i - 1, j, 0] - s0 * body[i - 1, j, 1] + x0 - wx
+        vy = s0 * body[i - 1, j, 0] + c0 * body[i - 1, j, 1] + y0 - wy
+        sn += ux * vy - uy * vx
+        cs += ux * vx + uy * vy
+    th[0] = atan2(sn, cs)
+    c, s = cos(th[0]), sin(th[0])
+    px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
+
+
 def trace(
     const double[:, :, ::1] body, const unsigned char[:, ::1] active, Py_ssize_t max_average,
     double slip_reject, double[:, ::1] poses, unsigned char[::1] gap, unsigned char[::1] single,
@@ -197,13 +226,16 @@ def trace(
     int64_t[:, ::1] update_count, unsigned char[:, ::1] established_all,
     int64_t[::1] reanchored, int64_t[::1] ev_joint, int64_t[::1] ev_on, int64_t[::1] ev_off,
     double[:, ::1] ev_xy, bint continuous_handover=False, unsigned char[::1] handed_over=None,
+    bint still_body_gaps=False,
 ):
     """`_trace`'s loop over samples: fills the output arrays and the activation events.
 
     ``continuous_handover``: when reference points leave the fit, the remaining ones' world
     positions are moved by the rigid motion that makes their fit at the previous sample equal
     the previous pose (see `MotionModelConfig.continuous_handover`); ``handed_over``, if given,
-    is set at the samples where that happened (the covariance replay models them)."""
+    is set at the samples where that happened (the covariance replay models them).
+    ``still_body_gaps``: in a gap the body as a whole is held (`_fit_still`), not the robot
+    pose (see `MotionModelConfig.gap_motion`)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
     cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
@@ -279,8 +311,11 @@ def trace(
                     px = world[j, 0] - (c * body[i, j, 0] - s * body[i, j, 1])
                     py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
             single[i] = True
-        else:  # a gap: hold the pose
-            px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
+        else:  # a gap: hold the body (or the pose)
+            if still_body_gaps and nj >= 2:
+                _fit_still(body, i, poses, nj, &px, &py, &th)
+            else:
+                px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
             gap[i] = True
         th = _pymod(th + PI, 2.0 * PI) - PI
         poses[i, 0], poses[i, 1], poses[i, 2] = px, py, th
