@@ -6,9 +6,10 @@ equal weights) between the body-frame positions of all reference points that wer
 at the previous sample and their stored world positions. A newly activated reference point gets
 its world position from that fitted pose applied to its body-frame position, so it inherits the
 information of every anchor active at that moment, not of one chosen neighbour. With a single
-continuing reference point the heading is held and the translation fitted to that point; with
-none (a *gap*) the body as a whole is held where it was, its shape following the joints: the
-model never invents motion it cannot see (`MotionModelConfig.gap_motion`).
+continuing reference point the translation is fitted to that point and the body turned about it
+as little as the joints allow; with none (a *gap*) the body as a whole is held where it was,
+its shape following the joints: the model never invents motion it cannot see
+(`MotionModelConfig.hold`).
 
 Uncertainty. The estimate is a chain of linear-least-squares fits, so its errors are propagated
 to first order along the same chain: the state is the error of the last pose plus the errors of
@@ -127,15 +128,18 @@ class MotionModelConfig:
     # 5.3 before it was modelled); ten 20 m runs, odometry NEES median 2.0-3.9 per run.
     continuous_handover: bool = True
     single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
-    # What a gap (no anchor) holds still: "still_body", the body as a whole (each sample's
-    # pose is the one that moves all joints least from the previous sample's placement), or
-    # "hold", the robot pose (the middle segment; the rest of the body then swings about it
-    # as the joints move). On 26 20 m runs (session 10) the only two gaps, 0.19 and 0.25 s
-    # long (friction 0.9 seeds 19, 11), turned the middle segment 234 and 317 mrad; held, the
-    # odometry kept all of it, the still body was 2.9 mrad off: raw termination error 1.867 ->
-    # 0.292 and 0.268 -> 0.072 m, optimised IoU 0.858 -> 0.898 and 0.879 -> 0.944. The other
-    # 24 runs moved by at most 0.001 IoU (their first samples, before any anchor, are a gap).
-    gap_motion: str = "still_body"
+    # What is held when fewer than two anchors fix the pose: "body", the body as a whole (in
+    # a gap the pose that moves every joint least from the previous sample's placement; with
+    # one anchor the heading that turns the body least about it), or "pose", the robot pose
+    # (the middle segment; the rest of the body then swings about it as the joints move). On
+    # 26 20 m runs (session 10) the only two gaps, 0.19 and 0.25 s long (friction 0.9 seeds
+    # 19, 11), turned the middle segment 234 and 317 mrad; "pose" kept all of it in the
+    # odometry, "body" was 2.9 mrad off: raw termination error 1.867 -> 0.292 and 0.268 ->
+    # 0.072 m, optimised IoU 0.858 -> 0.898 and 0.879 -> 0.944. The four one-anchor spells
+    # (0.25 s in all; seeds 0, 11, 14, 16) held the heading 82 mrad rms off, turned about the
+    # anchor 6.3 mrad: raw termination error 0.895 -> 0.338, 0.583 -> 0.196, 1.471 -> 0.275 m,
+    # optimised IoU +0.007 to +0.016. The other runs moved by at most 0.002.
+    hold: str = "body"
     gap_sigma_m: float = 0.05  # pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # pose in a gap, rad per sqrt(s)
     checkpoint_every: int = 256  # samples between stored covariance states (odometry restarts)
@@ -158,8 +162,8 @@ class MotionModelConfig:
             raise ValueError(
                 "window must be >= 2, min_hold and max_average >= 1, neighbourhood >= 0"
             )
-        if self.gap_motion not in ("still_body", "hold"):
-            raise ValueError(f"gap_motion must be 'still_body' or 'hold', got {self.gap_motion!r}")
+        if self.hold not in ("body", "pose"):
+            raise ValueError(f"motion model hold must be 'body' or 'pose', got {self.hold!r}")
         for name in ("variance_threshold", "checkpoint_every"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"motion model {name} must be positive")
@@ -191,7 +195,7 @@ class MotionEstimate:
     reference_points: list[ReferencePoint]
     gap: np.ndarray  # (N,) bool: no continuing reference point, pose held
     n_gaps: int  # gap intervals after the first activation (the warm-up is not counted)
-    single: np.ndarray  # (N,) bool: one continuing reference point, heading held
+    single: np.ndarray  # (N,) bool: one continuing reference point, heading not anchored
     n_anchors: np.ndarray  # (N,) continuing reference points used for the pose
     fit_rms: np.ndarray  # (N,) m, residual of the pose fit (nan with < 2 anchors): slip shows
     reanchored: np.ndarray  # (N,) int: reference points that slipped (left the fit) there
@@ -277,7 +281,7 @@ def estimate_motion(run, cfg: MotionModelConfig | None = None) -> MotionEstimate
 
     tr = _trace(
         t, body, active, cfg.max_average, cfg.slip_reject_m, cfg.continuous_handover,
-        still_body_gaps=cfg.gap_motion == "still_body",
+        still_body=cfg.hold == "body",
     )  # fmt: skip
     poses, gap = tr.poses, tr.gap
     any_active = np.flatnonzero(active.any(axis=1))
@@ -372,7 +376,7 @@ def _trace(
     max_average: int,
     slip_reject_m: float = math.inf,
     continuous_handover: bool = False,
-    still_body_gaps: bool = False,
+    still_body: bool = False,
 ) -> _Trace:
     """The sequential part: poses from established anchors, world positions for new ones.
 
@@ -384,9 +388,9 @@ def _trace(
     point is established at once. An established point that disagrees with the fit of the
     others by more than ``slip_reject_m`` (three or more in the fit) has slipped: it leaves
     the fit and becomes tentative again, re-averaged from where it now is. In a gap (no
-    established point) the pose is held, or with ``still_body_gaps`` fitted so that the body
-    as a whole stays where the previous sample put it. The loop itself is
-    compiled (`trace` in ``kernels/motion_model.pyx``).
+    established point) the pose is held, with one its heading; with ``still_body`` the body
+    as a whole stays where the previous sample put it instead (about the one anchor). The
+    loop itself is compiled (`trace` in ``kernels/motion_model.pyx``).
     """
     n, nj = active.shape
     active = np.ascontiguousarray(active, dtype=np.bool_)
@@ -406,7 +410,7 @@ def _trace(
         np.ascontiguousarray(body, dtype=float), active, int(max_average), float(slip_reject_m),
         out.poses, out.gap, out.single, out.n_anchors, out.fit_rms, out.fit_set,
         out.update_count, out.established, out.reanchored, ev_joint, ev_on, ev_off, ev_xy,
-        bool(continuous_handover), out.handed_over, bool(still_body_gaps),
+        bool(continuous_handover), out.handed_over, bool(still_body),
     )  # fmt: skip
     t = np.asarray(t, dtype=float)
     out.reference_points = [

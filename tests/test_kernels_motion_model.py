@@ -109,6 +109,19 @@ def _ref_still(b, i, pose, nj):
     return wx - (c * bx - s * by), wy - (s * bx + c * by), th
 
 
+def _ref_turn_still(b, i, th0, nj, ja):
+    """One anchor's still body: the heading turning sample i's joints about ``ja`` least."""
+    c0, s0 = math.cos(th0), math.sin(th0)
+    sn = cs = 0.0
+    for j in range(nj):
+        ux, uy = b[i][j][0] - b[i][ja][0], b[i][j][1] - b[i][ja][1]
+        wx, wy = b[i - 1][j][0] - b[i - 1][ja][0], b[i - 1][j][1] - b[i - 1][ja][1]
+        vx, vy = c0 * wx - s0 * wy, s0 * wx + c0 * wy
+        sn += ux * vy - uy * vx
+        cs += ux * vx + uy * vy
+    return math.atan2(sn, cs)
+
+
 def _ref_trace(body, active, max_average, slip_reject, still_body=False):
     """`_trace`'s rule, one sample at a time: returns the kernel's output arrays."""
     n, nj = active.shape
@@ -178,8 +191,10 @@ def _ref_trace(body, active, max_average, slip_reject, still_body=False):
             fit_rms[i] = math.sqrt(r2 / k)
         elif k == 1:
             th = float(poses[i - 1, 2])
-            c, s = math.cos(th), math.sin(th)
             j = est.index(True)
+            if still_body and nj >= 2:
+                th = _ref_turn_still(b, i, th, nj, j)
+            c, s = math.cos(th), math.sin(th)
             px = world[j][0] - (c * b[i][j][0] - s * b[i][j][1])
             py = world[j][1] - (s * b[i][j][0] + c * b[i][j][1])
             single[i] = True
@@ -385,7 +400,7 @@ def _kernel_trace(body, active, max_average, slip_reject, still_body=False):
     n, nj = active.shape
     n_events = int(active[0].sum() + (active[1:] & ~active[:-1]).sum()) if n else 0
     o = _outputs(n, nj, n_events)
-    K.trace(body, active, max_average, slip_reject, *o, still_body_gaps=still_body)
+    K.trace(body, active, max_average, slip_reject, *o, still_body=still_body)
     return o
 
 
@@ -508,6 +523,8 @@ def test_trace_equals_the_reference_bitwise(
         assert _same(a, b), k
     if slip_reject == 0.004:
         assert new[8].sum() > 0  # the rejection path ran
+    if flip == 0.3:
+        assert new[1][1:].any() and new[2].any()  # the gap and one-anchor paths ran
 
 
 def test_trace_edge_inputs_bitwise() -> None:
@@ -557,6 +574,17 @@ def test_a_gap_holds_the_body_still_while_its_shape_changes() -> None:
     placed = np.einsum("nij,nkj->nki", _rot(still[:, 2]), body) + still[:, None, :2]
     np.testing.assert_allclose(placed, placed[0][None].repeat(n, axis=0), atol=1e-12)
     assert np.all(held == 0.0)
+    # One anchor (some joint, still in the world): the body turns about it as little as the
+    # joints allow, so the turn is recovered again; held, the heading stays at 0.
+    for anchor in (mid, 1):
+        one = np.zeros((n, nj), bool)
+        one[:, anchor] = True
+        o = _kernel_trace(body, one, 4, math.inf, True)
+        assert o[2][1:].all()  # every later sample is a one-anchor sample
+        np.testing.assert_allclose(o[0][:, 2] - o[0][0, 2], turn, atol=1e-12)
+        placed = np.einsum("nij,nkj->nki", _rot(o[0][:, 2]), body) + o[0][:, None, :2]
+        np.testing.assert_allclose(placed, placed[0][None].repeat(n, axis=0), atol=1e-12)
+        assert np.all(_kernel_trace(body, one, 4, math.inf, False)[0][:, 2] == 0.0)
 
 
 def _rot(th: np.ndarray) -> np.ndarray:

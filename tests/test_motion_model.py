@@ -107,10 +107,10 @@ def test_gap_holds_the_pose_and_is_counted() -> None:
     assert c1 > c0 + 0.5 * 2 * est.config.gap_sigma_m**2 * (slide.size / 50.0)
 
 
-def test_gap_motion_is_one_of_two_rules() -> None:
-    assert MotionModelConfig().gap_motion == "still_body"
-    with pytest.raises(ValueError, match="gap_motion must be 'still_body' or 'hold'"):
-        MotionModelConfig(gap_motion="freeze")
+def test_what_is_held_is_one_of_two_rules() -> None:
+    assert MotionModelConfig().hold == "body"
+    with pytest.raises(ValueError, match="hold must be 'body' or 'pose'"):
+        MotionModelConfig(hold="heading")
 
 
 def test_odometry_contract() -> None:

@@ -33,7 +33,7 @@ CONFIGS = {
         slip_sigma_per_fit_residual=0.0,
         continuous_handover=False,
         common_slide_sigma_m=0.0,
-        gap_motion="hold",  # the rule then
+        hold="pose",  # the rule then
     ),
     "fixed": MotionModelConfig(
         joint_noise_rad=0.002,
@@ -45,7 +45,7 @@ CONFIGS = {
         slip_sigma_per_fit_residual=0.0,
         continuous_handover=False,
         common_slide_sigma_m=0.0,
-        gap_motion="hold",  # the rule then
+        hold="pose",  # the rule then
     ),
 }
 

@@ -50,7 +50,7 @@ CONFIGS = {
         max_average=8,
         continuous_handover=False,
         common_slide_sigma_m=0.0,
-        gap_motion="hold",  # the rule then
+        hold="pose",  # the rule then
     ),
 }
 
@@ -64,7 +64,7 @@ def test_odometry_equals_the_pre_speed_work_numbers(name: str) -> None:
         joint_noise_rad=_window_noise_estimate(g, MotionModelConfig()),
         continuous_handover=False,
         common_slide_sigma_m=0.0,  # added after the kernel's propagation, which is held here
-        gap_motion="hold",  # the rule then (the log starts with a gap before any anchor)
+        hold="pose",  # the rule then (the log starts with a gap before any anchor)
     )
     m = estimate_motion(run, cfg)
     nodes = ref[f"{name}_nodes"]

@@ -219,6 +219,25 @@ cdef inline void _fit_still(
     px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
 
 
+@cython.cdivision(True)
+cdef inline double _turn_still(
+    const double[:, :, ::1] body, Py_ssize_t i, const double[:, ::1] poses, Py_ssize_t nj,
+    Py_ssize_t ja,
+) noexcept:
+    """The heading that turns sample i's body about joint ``ja`` (the one anchor) least away
+    from sample i - 1's placement: Kabsch rotation of the joints relative to ``ja``."""
+    cdef Py_ssize_t j
+    cdef double c0 = cos(poses[i - 1, 2]), s0 = sin(poses[i - 1, 2])
+    cdef double sn = 0.0, cs = 0.0, ux, uy, wx, wy, vx, vy
+    for j in range(nj):
+        ux, uy = body[i, j, 0] - body[i, ja, 0], body[i, j, 1] - body[i, ja, 1]
+        wx, wy = body[i - 1, j, 0] - body[i - 1, ja, 0], body[i - 1, j, 1] - body[i - 1, ja, 1]
+        vx, vy = c0 * wx - s0 * wy, s0 * wx + c0 * wy
+        sn += ux * vy - uy * vx
+        cs += ux * vx + uy * vy
+    return atan2(sn, cs)
+
+
 def trace(
     const double[:, :, ::1] body, const unsigned char[:, ::1] active, Py_ssize_t max_average,
     double slip_reject, double[:, ::1] poses, unsigned char[::1] gap, unsigned char[::1] single,
@@ -226,7 +245,7 @@ def trace(
     int64_t[:, ::1] update_count, unsigned char[:, ::1] established_all,
     int64_t[::1] reanchored, int64_t[::1] ev_joint, int64_t[::1] ev_on, int64_t[::1] ev_off,
     double[:, ::1] ev_xy, bint continuous_handover=False, unsigned char[::1] handed_over=None,
-    bint still_body_gaps=False,
+    bint still_body=False,
 ):
     """`_trace`'s loop over samples: fills the output arrays and the activation events.
 
@@ -234,8 +253,9 @@ def trace(
     positions are moved by the rigid motion that makes their fit at the previous sample equal
     the previous pose (see `MotionModelConfig.continuous_handover`); ``handed_over``, if given,
     is set at the samples where that happened (the covariance replay models them).
-    ``still_body_gaps``: in a gap the body as a whole is held (`_fit_still`), not the robot
-    pose (see `MotionModelConfig.gap_motion`)."""
+    ``still_body``: with fewer than two anchors the body as a whole is held, not the robot
+    pose: in a gap by `_fit_still`, with one anchor the heading by `_turn_still` (see
+    `MotionModelConfig.hold`)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
     cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
@@ -303,8 +323,12 @@ def trace(
                 n_anchors[i] = k
                 reanchored[i] += 1
             fit_rms[i] = sqrt(r2 / k)
-        elif k == 1:  # hold the heading, fit the translation to the one anchor
+        elif k == 1:  # hold the heading (or the body), fit the translation to the one anchor
             th = poses[i - 1, 2]
+            if still_body and nj >= 2:
+                for j in range(nj):
+                    if est[j]:
+                        th = _turn_still(body, i, poses, nj, j)
             c, s = cos(th), sin(th)
             for j in range(nj):
                 if est[j]:
@@ -312,7 +336,7 @@ def trace(
                     py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
             single[i] = True
         else:  # a gap: hold the body (or the pose)
-            if still_body_gaps and nj >= 2:
+            if still_body and nj >= 2:
                 _fit_still(body, i, poses, nj, &px, &py, &th)
             else:
                 px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
