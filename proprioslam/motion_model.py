@@ -16,7 +16,7 @@ to first order along the same chain: the state is the error of the last pose plu
 the stored world positions of the active reference points, driven by white joint-angle noise
 (``joint_noise_rad``, estimated from the still joints when not given), a random-walk drift of each
 anchor with the distance travelled (``slip_sigma_m``: anchors creep), and random walks of the
-held pose during gaps / of the held heading with one anchor. Odometry between two samples clones
+unanchored pose during gaps / heading with one anchor. Odometry between two samples clones
 the pose error at the first one and propagates to the second, so the relative-pose covariance
 grows with the hand-overs (distance) and with how few anchors carried them. The propagation
 runs on demand (checkpoints every ``checkpoint_every`` samples; calls in time order cost one
