@@ -38,6 +38,9 @@ class GraphConfig:
     cycle_confirmation: bool = True  # take back gated matches a match triangle agrees with
     robust: str | None = "huber"  # robust kernel on match factors (None, huber, cauchy, ...)
     robust_k: float = 1.345
+    # the same kernel on an odometry step that a cycle-confirmed match of span 1 measures: the
+    # cycle says that step slipped, so the step must not outweigh the matches that agree
+    robust_slipped_odometry: bool = True
     method: str = "lm"  # "lm" (batch Levenberg-Marquardt) or "isam2"
     prior_sigma_xy: float = 1e-4
     prior_sigma_theta: float = 1e-5

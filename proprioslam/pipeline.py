@@ -276,6 +276,29 @@ def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
     return taken
 
 
+def slipped_steps(
+    matches: list[Match], stable_poses: list[StablePose], node_of_sample: dict[int, int]
+) -> set[int]:
+    """Odometry steps (``k``: node k to k + 1) that a cycle-confirmed match measures directly
+    (consecutive stable poses on consecutive nodes): the odometry gate had rejected that match,
+    so the step disagrees with contours that other matches confirm: it slipped.
+
+    Why: the matches carry a robust kernel and the odometry does not, so without this the
+    slipped step wins over the confirmed matches. Friction 0.9 seed 22: a step 24 mrad and
+    42 mm off, its span-1 match 1 mrad off; the optimiser weighted the match 0.11 and kept
+    14.5 mrad of the slip.
+    """
+    out = set()
+    for m in matches:
+        if not (m.accepted and m.cycle_confirmed):
+            continue
+        ka = node_of_sample[stable_poses[m.i].index]
+        kb = node_of_sample[stable_poses[m.j].index]
+        if kb == ka + 1:
+            out.add(ka)
+    return out
+
+
 def build_graph(
     motion: MotionEstimate,
     odometry: NodeOdometry,
@@ -292,8 +315,12 @@ def build_graph(
     g = cfg.graph
     prior_cov = np.diag([g.prior_sigma_xy**2, g.prior_sigma_xy**2, g.prior_sigma_theta**2])
     graph.add_prior(0, motion.poses[node_samples[0]], prior_cov)
+    slipped = (
+        slipped_steps(matches, stable_poses, node_of_sample) if g.robust_slipped_odometry else set()
+    )
     for k, (rel, cov) in enumerate(odometry.steps):
-        graph.add_between(k, k + 1, rel, cov, tag="odometry")
+        kernel = g.robust if k in slipped else None
+        graph.add_between(k, k + 1, rel, cov, robust=kernel, robust_k=g.robust_k, tag="odometry")
     for m in matches:
         if not m.accepted:
             continue

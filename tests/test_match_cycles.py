@@ -85,3 +85,48 @@ def test_matches_that_turned_too_far_from_a_slipped_guess_are_taken_back() -> No
         # these geometric postures fit to 5 mm typically, 72 mm and 1.1 deg at worst
         # (test_match.py::test_two_stable_poses_in_a_curved_tube); here 7-31 mm
         assert np.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < math.radians(1.2)
+
+
+def _chain_with_a_slip(robust_slipped: bool) -> tuple[np.ndarray, np.ndarray, set[int]]:
+    """Five nodes 0.5 m apart on a straight line (node 0 the first sample, nodes 1-4 stable
+    poses); odometry exact except step 2 (stable poses 1 -> 2), which slipped by 40 mm and
+    25 mrad; exact span-1 matches, the one across the slip cycle-confirmed. Returns the
+    optimised nodes, the truth and the steps `slipped_steps` found."""
+    from proprioslam.config import GraphConfig, MapConfig
+    from proprioslam.pipeline import build_graph, slipped_steps
+    from proprioslam.robot import compose
+
+    truth = np.array([[0.5 * k, 0.0, 0.0] for k in range(5)])
+    slip = np.array([0.04, -0.01, 0.025])
+    cov = np.diag([0.004**2, 0.004**2, 0.003**2])
+    steps = [(relative(truth[k], truth[k + 1]) + (slip if k == 2 else 0.0), cov) for k in range(4)]
+    raw = [truth[0]]
+    for rel, _ in steps:
+        raw.append(compose(raw[-1], rel))
+    samples = np.arange(5) * 10
+    motion = SimpleNamespace(poses=np.zeros((41, 3)))
+    motion.poses[samples] = np.array(raw)
+    odometry = SimpleNamespace(node_samples=samples, steps=steps)
+    stable = [SimpleNamespace(index=int(s)) for s in samples[1:]]
+    m_cov = np.diag([0.003**2, 0.003**2, 0.002**2])
+    matches = []
+    for i in range(3):  # stable poses i -> i + 1 are nodes i + 1 -> i + 2
+        m = Match(i, i + 1, relative(truth[i + 1], truth[i + 2]), m_cov.copy(), 0.0, True, "ok")
+        m.cycle_confirmed = i == 1  # the one across the slip
+        matches.append(m)
+    cfg = MapConfig(graph=GraphConfig(robust_slipped_odometry=robust_slipped))
+    graph = build_graph(motion, odometry, stable, matches, cfg)
+    opt = graph.optimise()
+    found = slipped_steps(matches, stable, {int(s): k for k, s in enumerate(samples)})
+    return np.array([opt[k] for k in range(5)]), truth, found
+
+
+def test_a_step_a_confirmed_match_contradicts_does_not_outweigh_it() -> None:
+    opt, truth, found = _chain_with_a_slip(True)
+    assert found == {2}
+    robust_err = abs(opt[3, 2] - truth[3, 2])
+    opt_plain, _, _ = _chain_with_a_slip(False)
+    plain_err = abs(opt_plain[3, 2] - truth[3, 2])
+    # Gaussian odometry against a Huber match: the optimum keeps much of the 25 mrad slip;
+    # with the kernel on the slipped step too, the matches' exact answer wins
+    assert plain_err > 0.005 and robust_err < 0.3 * plain_err
