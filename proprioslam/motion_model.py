@@ -138,7 +138,8 @@ class MotionModelConfig:
     # 0.072 m, optimised IoU 0.858 -> 0.898 and 0.879 -> 0.944. The four one-anchor spells
     # (0.25 s in all; seeds 0, 11, 14, 16) held the heading 82 mrad rms off, turned about the
     # anchor 6.3 mrad: raw termination error 0.895 -> 0.338, 0.583 -> 0.196, 1.471 -> 0.275 m,
-    # optimised IoU +0.007 to +0.016. The other runs moved by at most 0.002.
+    # optimised IoU +0.007 to +0.016. The other runs moved by at most 0.002. On 20 further
+    # runs (seeds 20-39): one gap, 329 -> 1.7 mrad; four one-anchor spells, 63 -> 2.6 mrad rms.
     hold: str = "body"
     gap_sigma_m: float = 0.05  # pose in a gap, metres per sqrt(s)
     gap_sigma_rad: float = 0.05  # pose in a gap, rad per sqrt(s)
