@@ -190,33 +190,18 @@ cdef inline void _fit(
     px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
 
 
-@cython.cdivision(True)
-cdef inline void _fit_still(
+cdef inline void _place_previous(
     const double[:, :, ::1] body, Py_ssize_t i, const double[:, ::1] poses, Py_ssize_t nj,
-    double* px, double* py, double* th,
+    double[:, ::1] placed,
 ) noexcept:
-    """The pose that moves sample i's body (every joint) least from where sample i - 1's pose
-    put it: 2-D Kabsch of ``body[i]`` onto ``poses[i - 1] * body[i - 1]`` (a gap's rule)."""
+    """Where sample i - 1's pose put its joints (world frame): what a gap holds still, so that
+    `_fit` of ``body[i]`` onto them is the pose moving every joint least."""
     cdef Py_ssize_t j
     cdef double c0 = cos(poses[i - 1, 2]), s0 = sin(poses[i - 1, 2])
     cdef double x0 = poses[i - 1, 0], y0 = poses[i - 1, 1]
-    cdef double bx = 0.0, by = 0.0, wx = 0.0, wy = 0.0, sn = 0.0, cs = 0.0
-    cdef double ux, uy, vx, vy, c, s
     for j in range(nj):
-        bx += body[i, j, 0]
-        by += body[i, j, 1]
-        wx += c0 * body[i - 1, j, 0] - s0 * body[i - 1, j, 1] + x0
-        wy += s0 * body[i - 1, j, 0] + c0 * body[i - 1, j, 1] + y0
-    bx, by, wx, wy = bx / nj, by / nj, wx / nj, wy / nj
-    for j in range(nj):
-        ux, uy = body[i, j, 0] - bx, body[i, j, 1] - by
-        vx = c0 * body[i - 1, j, 0] - s0 * body[i - 1, j, 1] + x0 - wx
-        vy = s0 * body[i - 1, j, 0] + c0 * body[i - 1, j, 1] + y0 - wy
-        sn += ux * vy - uy * vx
-        cs += ux * vx + uy * vy
-    th[0] = atan2(sn, cs)
-    c, s = cos(th[0]), sin(th[0])
-    px[0], py[0] = wx - (c * bx - s * by), wy - (s * bx + c * by)
+        placed[j, 0] = c0 * body[i - 1, j, 0] - s0 * body[i - 1, j, 1] + x0
+        placed[j, 1] = s0 * body[i - 1, j, 0] + c0 * body[i - 1, j, 1] + y0
 
 
 @cython.cdivision(True)
@@ -254,10 +239,12 @@ def trace(
     the previous pose (see `MotionModelConfig.continuous_handover`); ``handed_over``, if given,
     is set at the samples where that happened (the covariance replay models them).
     ``still_body``: with fewer than two anchors the body as a whole is held, not the robot
-    pose: in a gap by `_fit_still`, with one anchor the heading by `_turn_still` (see
+    pose: in a gap by `_place_previous` and `_fit`, with one anchor the heading by `_turn_still` (see
     `MotionModelConfig.hold`)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
+    cdef double[:, ::1] placed = np.zeros((nj, 2))  # a gap's still body (`_place_previous`)
+    cdef unsigned char[::1] every = np.ones(nj, dtype=np.uint8)
     cdef int64_t[::1] count = np.zeros(nj, dtype=np.int64)
     cdef unsigned char[::1] established = np.zeros(nj, dtype=np.uint8)
     cdef unsigned char[::1] prev = np.zeros(nj, dtype=np.uint8)
@@ -337,7 +324,8 @@ def trace(
             single[i] = True
         else:  # a gap: hold the body (or the pose)
             if still_body and nj >= 2:
-                _fit_still(body, i, poses, nj, &px, &py, &th)
+                _place_previous(body, i, poses, nj, placed)
+                _fit(body, i, placed, every, nj, nj, &px, &py, &th)
             else:
                 px, py, th = poses[i - 1, 0], poses[i - 1, 1], poses[i - 1, 2]
             gap[i] = True
