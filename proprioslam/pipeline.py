@@ -122,6 +122,10 @@ class Result:
             "n_matches_rejected": len(self.matches) - len(accepted),
             "matches_rejected_by_reason": rejected,
             "n_matches_cycle_confirmed": sum(1 for m in accepted if m.cycle_confirmed),
+            # odometry steps those matches showed to have slipped (robust in the graph)
+            "n_odometry_slipped": len(
+                slipped_steps(self.matches, self.stable_poses, self.node_samples, self.config)
+            ),
             "path_length_raw_m": float(np.linalg.norm(steps, axis=1).sum()),
             "path_length_optimised_m": float(
                 np.linalg.norm(np.diff(self.trajectory_optimised[:, :2], axis=0), axis=1).sum()
@@ -277,18 +281,23 @@ def confirm_by_cycles(matches: list[Match], max_chi2: float) -> int:
 
 
 def slipped_steps(
-    matches: list[Match], stable_poses: list[StablePose], node_of_sample: dict[int, int]
+    matches: list[Match], stable_poses: list[StablePose], node_samples: np.ndarray, cfg: MapConfig
 ) -> set[int]:
     """Odometry steps (``k``: node k to k + 1) that a cycle-confirmed match measures directly
     (consecutive stable poses on consecutive nodes): the odometry gate had rejected that match,
-    so the step disagrees with contours that other matches confirm: it slipped.
+    so the step disagrees with contours that other matches confirm: it slipped. They get the
+    robust kernel in the graph (none when ``graph.robust_slipped_odometry`` is off or there is
+    no ``graph.robust`` kernel: then the set is empty).
 
     Why: the matches carry a robust kernel and the odometry does not, so without this the
     slipped step wins over the confirmed matches. Friction 0.9 seed 22: a step 24 mrad and
     42 mm off, its span-1 match 1 mrad off; the optimiser weighted the match 0.11 and kept
     14.5 mrad of the slip.
     """
-    out = set()
+    out: set[int] = set()
+    if not (cfg.graph.robust_slipped_odometry and cfg.graph.robust):
+        return out
+    node_of_sample = {int(s): k for k, s in enumerate(node_samples)}
     for m in matches:
         if not (m.accepted and m.cycle_confirmed):
             continue
@@ -315,9 +324,7 @@ def build_graph(
     g = cfg.graph
     prior_cov = np.diag([g.prior_sigma_xy**2, g.prior_sigma_xy**2, g.prior_sigma_theta**2])
     graph.add_prior(0, motion.poses[node_samples[0]], prior_cov)
-    slipped = (
-        slipped_steps(matches, stable_poses, node_of_sample) if g.robust_slipped_odometry else set()
-    )
+    slipped = slipped_steps(matches, stable_poses, node_samples, cfg)
     for k, (rel, cov) in enumerate(odometry.steps):
         kernel = g.robust if k in slipped else None
         graph.add_between(k, k + 1, rel, cov, robust=kernel, robust_k=g.robust_k, tag="odometry")

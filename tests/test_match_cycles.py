@@ -117,13 +117,14 @@ def _chain_with_a_slip(robust_slipped: bool) -> tuple[np.ndarray, np.ndarray, se
     cfg = MapConfig(graph=GraphConfig(robust_slipped_odometry=robust_slipped))
     graph = build_graph(motion, odometry, stable, matches, cfg)
     opt = graph.optimise()
-    found = slipped_steps(matches, stable, {int(s): k for k, s in enumerate(samples)})
+    found = slipped_steps(matches, stable, samples, cfg)
     return np.array([opt[k] for k in range(5)]), truth, found
 
 
 def test_a_step_a_confirmed_match_contradicts_does_not_outweigh_it() -> None:
     opt, truth, found = _chain_with_a_slip(True)
     assert found == {2}
+    assert _chain_with_a_slip(False)[2] == set()  # switched off: no step is robust
     robust_err = abs(opt[3, 2] - truth[3, 2])
     opt_plain, _, _ = _chain_with_a_slip(False)
     plain_err = abs(opt_plain[3, 2] - truth[3, 2])

@@ -141,6 +141,7 @@ def test_map_writes_every_fixed_output(demo_outputs: tuple[Path, Path]) -> None:
     assert ALWAYS_KEYS <= set(bare) and not (GT_KEYS & set(bare))
     assert report["n_stable_poses"] >= 3 and report["n_matches"] >= 2
     assert 0 <= report["n_matches_cycle_confirmed"] <= report["n_matches"]
+    assert 0 <= report["n_odometry_slipped"] <= report["n_matches_cycle_confirmed"]
     # the bundled log's sensors are exact: the noise estimate is near its floor, far below
     # the 1.5 mrad the window variance used to report
     assert 1e-4 <= report["joint_noise_rad"] < 5e-4
