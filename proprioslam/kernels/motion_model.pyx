@@ -239,8 +239,8 @@ def trace(
     the previous pose (see `MotionModelConfig.continuous_handover`); ``handed_over``, if given,
     is set at the samples where that happened (the covariance replay models them).
     ``still_body``: with fewer than two anchors the body as a whole is held, not the robot
-    pose: in a gap by `_place_previous` and `_fit`, with one anchor the heading by `_turn_still` (see
-    `MotionModelConfig.hold`)."""
+    pose: in a gap by `_place_previous` and `_fit`, with one anchor the heading by
+    `_turn_still` (see `MotionModelConfig.hold`)."""
     cdef Py_ssize_t n = active.shape[0], nj = active.shape[1]
     cdef double[:, ::1] world = np.full((nj, 2), np.nan)
     cdef double[:, ::1] placed = np.zeros((nj, 2))  # a gap's still body (`_place_previous`)
@@ -251,7 +251,7 @@ def trace(
     cdef unsigned char[::1] est = np.zeros(nj, dtype=np.uint8)
     cdef unsigned char[::1] tent = np.zeros(nj, dtype=np.uint8)
     cdef int64_t[::1] open_ev = np.full(nj, -1, dtype=np.int64)
-    cdef Py_ssize_t n_ev = 0, i, j, worst, e
+    cdef Py_ssize_t n_ev = 0, i, j, ja, worst, e
     cdef int64_t k, n_est, cj
     cdef bint a, any_tent, est_dropped, fresh
     cdef double px = 0.0, py = 0.0, th = 0.0, c, s
@@ -311,16 +311,15 @@ def trace(
                 reanchored[i] += 1
             fit_rms[i] = sqrt(r2 / k)
         elif k == 1:  # hold the heading (or the body), fit the translation to the one anchor
+            ja = 0
+            while not est[ja]:
+                ja += 1
             th = poses[i - 1, 2]
             if still_body and nj >= 2:
-                for j in range(nj):
-                    if est[j]:
-                        th = _turn_still(body, i, poses, nj, j)
+                th = _turn_still(body, i, poses, nj, ja)
             c, s = cos(th), sin(th)
-            for j in range(nj):
-                if est[j]:
-                    px = world[j, 0] - (c * body[i, j, 0] - s * body[i, j, 1])
-                    py = world[j, 1] - (s * body[i, j, 0] + c * body[i, j, 1])
+            px = world[ja, 0] - (c * body[i, ja, 0] - s * body[i, ja, 1])
+            py = world[ja, 1] - (s * body[i, ja, 0] + c * body[i, ja, 1])
             single[i] = True
         else:  # a gap: hold the body (or the pose)
             if still_body and nj >= 2:
