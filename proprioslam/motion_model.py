@@ -127,7 +127,7 @@ class MotionModelConfig:
     # synthetic concertina, white joint noise only, pose NEES mean 2.30 with it (2.37 without;
     # 5.3 before it was modelled); ten 20 m runs, odometry NEES median 2.0-3.9 per run.
     continuous_handover: bool = True
-    single_anchor_sigma_rad: float = 0.05  # held heading with one anchor, rad per sqrt(s)
+    single_anchor_sigma_rad: float = 0.05  # heading with one anchor, rad per sqrt(s)
     # What is held when fewer than two anchors fix the pose: "body", the body as a whole (in
     # a gap the pose that moves every joint least from the previous sample's placement; with
     # one anchor the heading that turns the body least about it), or "pose", the robot pose
@@ -194,7 +194,7 @@ class MotionEstimate:
     active: np.ndarray  # (N, n - 1) bool: active reference points
     established: np.ndarray  # (N, n - 1) bool: active and past the averaging (tentative) phase
     reference_points: list[ReferencePoint]
-    gap: np.ndarray  # (N,) bool: no continuing reference point, pose held
+    gap: np.ndarray  # (N,) bool: no continuing reference point (see `MotionModelConfig.hold`)
     n_gaps: int  # gap intervals after the first activation (the warm-up is not counted)
     single: np.ndarray  # (N,) bool: one continuing reference point, heading not anchored
     n_anchors: np.ndarray  # (N,) continuing reference points used for the pose
