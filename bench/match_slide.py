@@ -13,7 +13,10 @@ compares the fit with the truth (ground truth read here, never by the estimator)
   heading rms left once the slide's share is fitted out;
 * the same match again with each contour point of the two walls projected onto the true wall
   (the centreline kept), so that what the matcher does with exact walls is separated from
-  what the wall model (apexes every 0.7-1.2 m, offset from the centreline) gives it.
+  what the wall model (apexes every 0.7-1.2 m, offset from the centreline) gives it;
+* and with the true centreline (midway between the true walls beside each centreline point)
+  in place of the one through the inflections, the walls rebuilt from it through the
+  model's own apexes (`offset_contour`): what a better centreline would be worth.
 """
 
 from __future__ import annotations
@@ -33,19 +36,26 @@ def _projector(walls: list[np.ndarray]):
 
     lines = [LineString(w) for w in walls]
 
+    def onto(line, pts) -> np.ndarray:
+        return np.array(
+            [[p.x, p.y] for p in line_interpolate_point(line, line_locate_point(line, pts))]
+        )
+
     def project(world: np.ndarray) -> np.ndarray:
         pts = points(world)
-        best = min(lines, key=lambda line: float(np.mean(line.distance(pts[::10]))))
-        on = line_interpolate_point(best, line_locate_point(best, pts))
-        return np.array([[p.x, p.y] for p in on])
+        return onto(min(lines, key=lambda line: float(np.mean(line.distance(pts[::10])))), pts)
 
-    return project
+    def centre(world: np.ndarray) -> np.ndarray:
+        pts = points(world)
+        return 0.5 * (onto(lines[0], pts) + onto(lines[1], pts))
+
+    return project, centre
 
 
 def analyse(log: str) -> list[dict]:
     """One row per accepted consecutive-pose match: slide, heading error, curvature."""
     from proprioslam.config import MapConfig
-    from proprioslam.contour import Contours
+    from proprioslam.contour import ContourError, Contours, offset_contour
     from proprioslam.evaluation.ground_truth import read_ground_truth
     from proprioslam.evaluation.metrics import associate
     from proprioslam.match import match_stable_poses
@@ -62,7 +72,7 @@ def analyse(log: str) -> list[dict]:
     motion = estimate_motion(run, cfg.motion_model)
     stable = detect_stable_poses(run, motion, cfg.stable_pose, cfg.contour)
     true = associate(run.t, gt.t, gt.segment_poses[:, run.robot.middle, :]).gt
-    project = _projector(gt.walls)
+    project, centre_of = _projector(gt.walls)
 
     def true_walls(sp) -> Contours:
         pose = true[sp.index]
@@ -73,6 +83,19 @@ def analyse(log: str) -> list[dict]:
         ]
         return Contours(walls[0], walls[1], c.centre)
 
+    def true_centre(sp) -> Contours | None:
+        pose = true[sp.index]
+        c = sp.contours
+        centre = transform_points(invert(pose), centre_of(transform_points(pose, c.centre)))
+        try:
+            walls = [
+                offset_contour(centre, p, cfg.contour.spacing_m)
+                for p in (c.peak_points, c.trough_points)
+            ]
+        except ContourError:
+            return None
+        return Contours(walls[0], walls[1], centre)
+
     rows = []
     for a, b in zip(stable[:-1], stable[1:], strict=True):
         truth = relative(true[a.index], true[b.index])
@@ -82,7 +105,12 @@ def analyse(log: str) -> list[dict]:
         for name, ca, cb in (
             ("model", a.contours, b.contours),
             ("true_walls", true_walls(a), true_walls(b)),
+            ("true_centre", true_centre(a), true_centre(b)),
         ):
+            if ca is None or cb is None:
+                row[f"{name}_accepted"] = False
+                row[f"{name}_e_s_m"] = row[f"{name}_e_theta_rad"] = float("nan")
+                continue
             m = match_stable_poses(
                 SimpleNamespace(index=a.index, contours=ca),
                 SimpleNamespace(index=b.index, contours=cb),
@@ -131,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         these = analyse(log)
         rows.extend(these)
         print(f"{log}: {len(these)} consecutive-pose matches", flush=True)
-    pooled = {name: summary(rows, name) for name in ("model", "true_walls")}
+    pooled = {name: summary(rows, name) for name in ("model", "true_walls", "true_centre")}
     for name, s in pooled.items():
         print(f"{name:10s} " + ", ".join(f"{k} {v:.3g}" for k, v in s.items()))
     if args.json:
