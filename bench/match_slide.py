@@ -53,7 +53,8 @@ def _projector(walls: list[np.ndarray]):
 
 
 def analyse(log: str) -> list[dict]:
-    """One row per accepted consecutive-pose match: slide, heading error, curvature."""
+    """One row per pair of consecutive stable poses: each variant's slide, heading error and
+    whether the match was accepted, and the true chord's curvature."""
     from proprioslam.config import MapConfig
     from proprioslam.contour import ContourError, Contours, offset_contour
     from proprioslam.evaluation.ground_truth import read_ground_truth
@@ -96,17 +97,18 @@ def analyse(log: str) -> list[dict]:
             return None
         return Contours(walls[0], walls[1], centre)
 
+    variants = [
+        {"model": sp.contours, "true_walls": true_walls(sp), "true_centre": true_centre(sp)}
+        for sp in stable
+    ]  # each stable pose's contours once: it is b of one pair and a of the next
     rows = []
-    for a, b in zip(stable[:-1], stable[1:], strict=True):
+    for k, (a, b) in enumerate(zip(stable[:-1], stable[1:], strict=True)):
         truth = relative(true[a.index], true[b.index])
         chord = float(np.hypot(truth[0], truth[1]))
         guess = relative(motion.poses[a.index], motion.poses[b.index])
         row = {"i": int(a.index), "j": int(b.index), "kappa_per_m": float(truth[2] / chord)}
-        for name, ca, cb in (
-            ("model", a.contours, b.contours),
-            ("true_walls", true_walls(a), true_walls(b)),
-            ("true_centre", true_centre(a), true_centre(b)),
-        ):
+        for name in variants[k]:
+            ca, cb = variants[k][name], variants[k + 1][name]
             if ca is None or cb is None:
                 row[f"{name}_accepted"] = False
                 row[f"{name}_e_s_m"] = row[f"{name}_e_theta_rad"] = float("nan")
