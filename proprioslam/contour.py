@@ -13,7 +13,8 @@ gaits, tube widths and segment counts work:
   the chord between the half-wave's two inflection points. It lies on the outer side of the
   bend: a run with ``q > 0`` bends left towards the head, so its apex is on the right.
 
-Peaks are the apexes on the body's left (the +y side when looking towards the head), troughs
+In a bend the inflections lie inside the centreline (`bend_corrected_inflections` moves them
+back). Peaks are the apexes on the body's left (the +y side when looking towards the head), troughs
 those on its right. Every curve runs from the tail end to the head end (the direction of
 travel), which the front/back rule of the match (Fig. 7) relies on. All points are in the
 stable pose's body frame (the robot pose of ``robot.py``).
@@ -35,6 +36,7 @@ __all__ = [
     "CubicSpline",
     "SinusoidFeatures",
     "extract_contours",
+    "bend_corrected_inflections",
     "find_sinusoid_features",
     "end_condition",
     "fit_contour",
@@ -63,6 +65,9 @@ class ContourConfig:
     # (see offset_contour) or "spline" through the apexes (the paper). On a 2 m bend four
     # apexes 1.2 m apart give a spline up to 9 mm off the wall, differently for every pose,
     # and matches then slid along the bend (seed 9: 60-150 mm, heading 35-70 mrad)
+    # Move each inflection out of the bend by this times kappa / k^2, where it lies inside the
+    # centreline (bend_corrected_inflections); 0: the paper's raw inflections
+    bend_offset_gain: float = 1.0
     spacing_m: float = 0.02  # spacing of the dense polylines
     body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes
 
@@ -72,6 +77,9 @@ class ContourConfig:
         # 0.5 m a 2-3 m contour is a handful of points.
         if not 0.001 <= self.spacing_m <= 0.5:
             raise ValueError(f"contour spacing_m must be 0.001-0.5 m, got {self.spacing_m!r}")
+        if not 0.0 <= self.bend_offset_gain <= 3.0:
+            g = self.bend_offset_gain
+            raise ValueError(f"contour bend_offset_gain must be 0-3, got {g!r}")
         if self.body_samples_per_segment < 1:
             n = self.body_samples_per_segment
             raise ValueError(f"contour body_samples_per_segment must be >= 1, got {n}")
@@ -92,7 +100,7 @@ class Contours:
 
     peaks: np.ndarray  # left wall
     troughs: np.ndarray  # right wall
-    centre: np.ndarray  # centreline, through the inflection points
+    centre: np.ndarray  # centreline, through the inflection points moved out of bends
     peak_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     trough_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     centre_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
@@ -378,7 +386,7 @@ def extract_contours(
                 f"posture has {len(pts)} {name}, a stable sinusoid pose needs {cfg.min_points}"
             )
     if cfg.centre == "inflections":
-        centre_pts = f.inflection_points
+        centre_pts = bend_corrected_inflections(f.inflection_points, cfg.bend_offset_gain)
     elif cfg.centre == "midpoints":
         centre_pts = apex_midpoints(f)
     else:
@@ -419,3 +427,41 @@ def apex_midpoints(f: SinusoidFeatures) -> np.ndarray:
     is_peak = np.r_[np.ones(len(f.peak_index), bool), np.zeros(len(f.trough_index), bool)][order]
     pair = is_peak[:-1] != is_peak[1:]  # only mix walls; two apexes on one wall are skipped
     return (0.5 * (pts[:-1] + pts[1:]))[pair].reshape(-1, 2)
+
+
+def bend_corrected_inflections(points: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    """Inflection points moved back onto the tube's centreline where the tube bends.
+
+    Why: an inflection is where the body's curvature changes sign, not where it crosses the
+    centreline. A wave ``y = A sin(k s)`` about a centreline of curvature ``kappa`` has the
+    body curvature ``kappa - A k^2 sin(k s)`` (to first order), zero at ``y = kappa / k^2``:
+    every inflection lies about that far inside the bend, whatever the amplitude. On 40
+    friction-0.9 runs the inflections' offset from the true centreline was 1.14 kappa / k^2
+    (3.9 mm rms, 2.0 mm once that is taken out), and matches of uncorrected contours slid
+    along bends (+3.7 mm median) and turned with the slide.
+
+    ``k = pi / (spacing of consecutive inflections)`` (half a wavelength along the tube);
+    ``kappa`` at inflection m is the turn between the chords to m - 2 and to m + 2 over their
+    mean length (m - 1 and m + 1 with fewer than five points), the end points taking the
+    nearest value. Each point moves by ``gain * kappa / k^2`` along its right normal (the
+    outside of a left bend). ``points`` (I, 2) run tail end first; fewer than three, or
+    ``gain == 0``, come back unchanged.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = len(p)
+    if n < 3 or gain == 0.0:
+        return p
+    reach = 2 if n >= 5 else 1
+    back = p[reach:-reach] - p[: -2 * reach]
+    ahead = p[2 * reach :] - p[reach:-reach]
+    turn = np.arctan2(ahead[:, 1], ahead[:, 0]) - np.arctan2(back[:, 1], back[:, 0])
+    turn = (turn + np.pi) % (2.0 * np.pi) - np.pi
+    kappa = turn / (0.5 * (np.hypot(back[:, 0], back[:, 1]) + np.hypot(ahead[:, 0], ahead[:, 1])))
+    kappa = np.interp(np.arange(n), np.arange(reach, n - reach), kappa)
+    step = np.diff(p, axis=0)
+    spacing = np.interp(np.arange(n), np.arange(n - 1) + 0.5, np.hypot(step[:, 0], step[:, 1]))
+    k2 = (np.pi / spacing) ** 2
+    tangent = np.gradient(p, axis=0)
+    tangent /= np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
+    left = np.column_stack((-tangent[:, 1], tangent[:, 0]))
+    return p - (gain * kappa / k2)[:, None] * left
