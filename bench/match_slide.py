@@ -14,9 +14,11 @@ compares the fit with the truth (ground truth read here, never by the estimator)
 * the same match again with each contour point of the two walls projected onto the true wall
   (the centreline kept), so that what the matcher does with exact walls is separated from
   what the wall model (apexes every 0.7-1.2 m, offset from the centreline) gives it;
-* and with the true centreline (midway between the true walls beside each centreline point)
+* with the true centreline (midway between the true walls beside each centreline point)
   in place of the one through the inflections, the walls rebuilt from it through the
-  model's own apexes (`offset_contour`): what a better centreline would be worth.
+  model's own apexes (`offset_contour`): what a better centreline would be worth;
+* and with the paper's centreline, through the raw inflections (``bend_offset_gain = 0``),
+  which lie inside the centreline in a bend (see `contour.bend_corrected_inflections`).
 """
 
 from __future__ import annotations
@@ -55,8 +57,10 @@ def _projector(walls: list[np.ndarray]):
 def analyse(log: str) -> list[dict]:
     """One row per pair of consecutive stable poses: each variant's slide, heading error and
     whether the match was accepted, and the true chord's curvature."""
+    from dataclasses import replace
+
     from proprioslam.config import MapConfig
-    from proprioslam.contour import ContourError, Contours, offset_contour
+    from proprioslam.contour import ContourError, Contours, extract_contours, offset_contour
     from proprioslam.evaluation.ground_truth import read_ground_truth
     from proprioslam.evaluation.metrics import associate
     from proprioslam.match import match_stable_poses
@@ -97,8 +101,14 @@ def analyse(log: str) -> list[dict]:
             return None
         return Contours(walls[0], walls[1], centre)
 
+    paper_centre = replace(cfg.contour, bend_offset_gain=0.0)
     variants = [
-        {"model": sp.contours, "true_walls": true_walls(sp), "true_centre": true_centre(sp)}
+        {
+            "model": sp.contours,
+            "true_walls": true_walls(sp),
+            "true_centre": true_centre(sp),
+            "raw_inflections": extract_contours(sp.q, run.robot, paper_centre),
+        }
         for sp in stable
     ]  # each stable pose's contours once: it is b of one pair and a of the next
     rows = []
@@ -128,7 +138,7 @@ def analyse(log: str) -> list[dict]:
 
 
 def summary(rows: list[dict], name: str) -> dict:
-    """Bend figures of one contour variant (``model`` or ``true_walls``)."""
+    """Bend figures of one contour variant (``model``, ``raw_inflections``, ...)."""
     k = np.array([r["kappa_per_m"] for r in rows])
     es = np.array([r[f"{name}_e_s_m"] for r in rows])
     et = np.array([r[f"{name}_e_theta_rad"] for r in rows])
@@ -161,9 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         these = analyse(log)
         rows.extend(these)
         print(f"{log}: {len(these)} consecutive-pose matches", flush=True)
-    pooled = {name: summary(rows, name) for name in ("model", "true_walls", "true_centre")}
+    names = ("model", "raw_inflections", "true_walls", "true_centre")
+    pooled = {name: summary(rows, name) for name in names}
     for name, s in pooled.items():
-        print(f"{name:10s} " + ", ".join(f"{k} {v:.3g}" for k, v in s.items()))
+        print(f"{name:15s} " + ", ".join(f"{k} {v:.3g}" for k, v in s.items()))
     if args.json:
         from results_file import write_rows
 

@@ -65,8 +65,11 @@ class ContourConfig:
     # (see offset_contour) or "spline" through the apexes (the paper). On a 2 m bend four
     # apexes 1.2 m apart give a spline up to 9 mm off the wall, differently for every pose,
     # and matches then slid along the bend (seed 9: 60-150 mm, heading 35-70 mrad)
-    # Move each inflection out of the bend by this times kappa / k^2, where it lies inside the
-    # centreline (bend_corrected_inflections); 0: the paper's raw inflections
+    # Move each inflection out of the bend by this times kappa / k^2 (where it lies inside the
+    # centreline: bend_corrected_inflections); 0: the paper's raw inflections. Maps were best
+    # at 1 (friction 0.1: TE 0.25 -> 0.15 m; 0.5 gave 0.20); on the default rough walls the
+    # bend matches' heading rms was 5.0 mrad at 0, 4.8 at 0.5, 5.5 at 1 (bench/match_slide.py)
+    # with the maps as good at 1 as at 0.5; on smooth walls 6.4 -> 4.5 mrad at 1
     bend_offset_gain: float = 1.0
     spacing_m: float = 0.02  # spacing of the dense polylines
     body_samples_per_segment: int = 8  # resolution of the smooth body curve used for apexes

@@ -106,9 +106,12 @@ def test_a_sinusoid_in_a_bend_has_its_inflections_inside_and_they_are_moved_back
     assert np.all((before > law) & (before < 1.4 * law))
     assert np.mean(before - after) == pytest.approx(law, rel=0.05)
     assert np.all(np.abs(after) < 0.35 * law)
-    # and the contours carry the corrected points (the config's default)
-    c = extract_contours(q, robot)
-    np.testing.assert_allclose(c.centre_points, bend_corrected_inflections(f.inflection_points))
+    # and the contours carry the corrected points, by the config's gain
+    for gain in (ContourConfig().bend_offset_gain, 0.0, 1.0):
+        c = extract_contours(q, robot, ContourConfig(bend_offset_gain=gain))
+        expected = bend_corrected_inflections(f.inflection_points, gain)
+        np.testing.assert_allclose(c.centre_points, expected)
+    assert ContourConfig().bend_offset_gain > 0.0
 
 
 def test_a_straight_sinusoid_is_unchanged():
