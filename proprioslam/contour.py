@@ -14,8 +14,8 @@ gaits, tube widths and segment counts work:
   bend: a run with ``q > 0`` bends left towards the head, so its apex is on the right.
 
 In a bend the inflections lie inside the centreline (`bend_corrected_inflections` moves them
-back). Peaks are the apexes on the body's left (the +y side when looking towards the head), troughs
-those on its right. Every curve runs from the tail end to the head end (the direction of
+back). Peaks are the apexes on the body's left (the +y side when looking towards the head),
+troughs those on its right. Every curve runs from the tail end to the head end (the direction of
 travel), which the front/back rule of the match (Fig. 7) relies on. All points are in the
 stable pose's body frame (the robot pose of ``robot.py``).
 """
@@ -447,12 +447,13 @@ def bend_corrected_inflections(points: np.ndarray, gain: float = 1.0) -> np.ndar
     ``kappa`` at inflection m is the turn between the chords to m - 2 and to m + 2 over their
     mean length (m - 1 and m + 1 with fewer than five points), the end points taking the
     nearest value. Each point moves by ``gain * kappa / k^2`` along its right normal (the
-    outside of a left bend). ``points`` (I, 2) run tail end first; fewer than three, or
-    ``gain == 0``, come back unchanged.
+    outside of a left bend). ``points`` (I, 2) run tail end first; fewer than three, two that
+    coincide (the contour's spline refuses them), or ``gain == 0`` come back unchanged.
     """
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     n = len(p)
-    if n < 3 or gain == 0.0:
+    step = np.diff(p, axis=0)
+    if n < 3 or gain == 0.0 or not np.all(np.hypot(step[:, 0], step[:, 1]) > 1e-9):
         return p
     reach = 2 if n >= 5 else 1
     back = p[reach:-reach] - p[: -2 * reach]
@@ -461,7 +462,6 @@ def bend_corrected_inflections(points: np.ndarray, gain: float = 1.0) -> np.ndar
     turn = (turn + np.pi) % (2.0 * np.pi) - np.pi
     kappa = turn / (0.5 * (np.hypot(back[:, 0], back[:, 1]) + np.hypot(ahead[:, 0], ahead[:, 1])))
     kappa = np.interp(np.arange(n), np.arange(reach, n - reach), kappa)
-    step = np.diff(p, axis=0)
     spacing = np.interp(np.arange(n), np.arange(n - 1) + 0.5, np.hypot(step[:, 0], step[:, 1]))
     k2 = (np.pi / spacing) ** 2
     tangent = np.gradient(p, axis=0)

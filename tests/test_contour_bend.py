@@ -47,6 +47,8 @@ def test_straight_line_and_short_or_zero_gain_are_unchanged():
     arc = _on_circle(1.5, 0.4, 7)
     np.testing.assert_array_equal(bend_corrected_inflections(arc, 0.0), arc)
     np.testing.assert_array_equal(bend_corrected_inflections(arc[:2], 1.0), arc[:2])
+    twice = np.vstack([arc[:3], arc[2:5]])  # a repeated point: left to the spline's error
+    np.testing.assert_array_equal(bend_corrected_inflections(twice, 1.0), twice)
     # three or four points: chords to the neighbours
     three = bend_corrected_inflections(arc[:3], 1.0)
     assert np.hypot(three[1, 0], three[1, 1] - 1.5) > 1.5
