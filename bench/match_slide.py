@@ -23,7 +23,6 @@ compares the fit with the truth (ground truth read here, never by the estimator)
 
 from __future__ import annotations
 
-import argparse
 import sys
 from types import SimpleNamespace
 
@@ -162,9 +161,9 @@ def summary(rows: list[dict], name: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("logs", nargs="+")
-    ap.add_argument("--json", help="also write the rows and the pooled summary here")
+    from results_file import logs_parser
+
+    ap = logs_parser(__doc__, "also write the rows and the pooled summary here")
     args = ap.parse_args(argv)
     rows = []
     for log in args.logs:

@@ -14,7 +14,6 @@ error plus that turn: what the estimator itself adds (handovers, joins, the fit)
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
@@ -100,9 +99,9 @@ def analyse(log: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("logs", nargs="+")
-    ap.add_argument("--json", help="also write the rows here")
+    from results_file import logs_parser
+
+    ap = logs_parser(__doc__)
     args = ap.parse_args(argv)
     rows = []
     for log in args.logs:

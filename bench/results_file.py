@@ -4,6 +4,7 @@ bench leaves the previous file)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -12,6 +13,14 @@ import time
 from pathlib import Path
 
 from proprioslam.atomic import atomic_write_text
+
+
+def logs_parser(doc: str, json_help: str = "also write the rows here") -> argparse.ArgumentParser:
+    """The command line of a bench over run logs: ``LOG.mcap [LOG.mcap ...] [--json OUT]``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("logs", nargs="+")
+    ap.add_argument("--json", help=json_help)
+    return ap
 
 
 def write_rows(path: str, script: str, args: list[str], rows: list[dict]) -> None:
