@@ -439,8 +439,8 @@ def bend_corrected_inflections(points: np.ndarray, gain: float = 1.0) -> np.ndar
     centreline. A wave ``y = A sin(k s)`` about a centreline of curvature ``kappa`` has the
     body curvature ``kappa - A k^2 sin(k s)`` (to first order), zero at ``y = kappa / k^2``:
     every inflection lies about that far inside the bend, whatever the amplitude. On 40
-    friction-0.9 runs the inflections' offset from the true centreline was 1.14 kappa / k^2
-    (3.9 mm rms, 2.0 mm once that is taken out), and matches of uncorrected contours slid
+    friction-0.9 runs the inflections' offset from the true centreline was 1.15 kappa / k^2
+    (4.1 mm rms, 2.0 mm once that is taken out), and matches of uncorrected contours slid
     along bends (+3.7 mm median) and turned with the slide.
 
     ``k = pi / (spacing of consecutive inflections)`` (half a wavelength along the tube);
