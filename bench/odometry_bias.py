@@ -19,23 +19,14 @@ import sys
 import numpy as np
 
 
-def _wrap(a: np.ndarray | float) -> np.ndarray | float:
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def _kabsch_turn(a: np.ndarray, b: np.ndarray) -> float:
-    """Rotation (rad, counter-clockwise) of the point set ``a`` onto ``b``, both (k, 2)."""
-    a0, b0 = a - a.mean(axis=0), b - b.mean(axis=0)
-    return float(np.arctan2(np.sum(a0[:, 0] * b0[:, 1] - a0[:, 1] * b0[:, 0]), np.sum(a0 * b0)))
-
-
 def analyse(log: str) -> dict:
     """Per-edge odometry heading error, the reference points' true turn, and their means."""
     from proprioslam.config import MapConfig
     from proprioslam.evaluation.ground_truth import read_ground_truth
+    from proprioslam.evaluation.metrics import umeyama_se2
     from proprioslam.motion_model import estimate_motion
     from proprioslam.pipeline import choose_nodes
-    from proprioslam.robot import relative
+    from proprioslam.robot import relative, wrap_angle
     from proprioslam.runlog import read_run
     from proprioslam.stable_pose import detect_stable_poses
 
@@ -64,14 +55,14 @@ def analyse(log: str) -> dict:
         a, b = samples[q - 1], samples[q]
         both = used[a] & used[b]
         if both.sum() >= 2:
-            turn[q] = _kabsch_turn(joints[at[a], both], joints[at[b], both])
+            turn[q] = umeyama_se2(joints[at[a], both], joints[at[b], both])[2]
     true_robot = seg[at, robot.middle, :]
     edges = []
     for k in range(1, nodes.size - 2):  # the first and last edges are partial cycles
         s0, s1 = int(nodes[k]), int(nodes[k + 1])
         truth = relative(true_robot[s0], true_robot[s1])
         odo = relative(motion.poses[s0], motion.poses[s1])
-        err = float(_wrap(odo[2] - truth[2]))
+        err = float(wrap_angle(odo[2] - truth[2]))
         anchors = float(turn[(samples > s0) & (samples <= s1)].sum())
         edges.append(
             {

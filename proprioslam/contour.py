@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from proprioslam.kernels import contour as _kernels
-from proprioslam.robot import RobotModel
+from proprioslam.robot import RobotModel, wrap_angle
 
 __all__ = [
     "ContourConfig",
@@ -458,8 +458,7 @@ def bend_corrected_inflections(points: np.ndarray, gain: float = 1.0) -> np.ndar
     reach = 2 if n >= 5 else 1
     back = p[reach:-reach] - p[: -2 * reach]
     ahead = p[2 * reach :] - p[reach:-reach]
-    turn = np.arctan2(ahead[:, 1], ahead[:, 0]) - np.arctan2(back[:, 1], back[:, 0])
-    turn = (turn + np.pi) % (2.0 * np.pi) - np.pi
+    turn = wrap_angle(np.arctan2(ahead[:, 1], ahead[:, 0]) - np.arctan2(back[:, 1], back[:, 0]))
     kappa = turn / (0.5 * (np.hypot(back[:, 0], back[:, 1]) + np.hypot(ahead[:, 0], ahead[:, 1])))
     kappa = np.interp(np.arange(n), np.arange(reach, n - reach), kappa)
     spacing = np.interp(np.arange(n), np.arange(n - 1) + 0.5, np.hypot(step[:, 0], step[:, 1]))

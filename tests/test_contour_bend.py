@@ -16,7 +16,8 @@ from proprioslam.contour import (
     extract_contours,
     find_sinusoid_features,
 )
-from proprioslam.robot import RobotModel
+from proprioslam.evaluation.metrics import umeyama_se2
+from proprioslam.robot import RobotModel, transform_points
 
 
 def _on_circle(radius: float, chord: float, n: int) -> np.ndarray:
@@ -78,21 +79,16 @@ def _sinusoid_in_bend(radius: float, amplitude: float, wavelength: float, robot:
     return q, ends[1:-1]
 
 
-def _to_world(body: np.ndarray, world: np.ndarray):
-    """The rigid map of the body frame onto the world (Kabsch on the joints)."""
-    mb, mw = body.mean(axis=0), world.mean(axis=0)
-    h = (body - mb).T @ (world - mw)
-    a = np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
-    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    return lambda p: (p - mb) @ rot.T + mw
-
-
 @pytest.mark.parametrize("radius", [2.0, -2.0])
 def test_a_sinusoid_in_a_bend_has_its_inflections_inside_and_they_are_moved_back(radius):
     robot = RobotModel()
     wavelength = 0.9
     q, joints = _sinusoid_in_bend(radius, 0.03, wavelength, robot)
-    to_world = _to_world(robot.joint_positions(q), joints)
+    body_in_world = umeyama_se2(robot.joint_positions(q), joints)  # body frame -> world
+
+    def to_world(points):
+        return transform_points(body_in_world, points)
+
     np.testing.assert_allclose(to_world(robot.joint_positions(q)), joints, atol=1e-9)
     f = find_sinusoid_features(q, robot, ContourConfig())
     law = (1.0 / abs(radius)) / (2.0 * np.pi / wavelength) ** 2  # kappa / k^2: 10.3 mm
