@@ -171,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="Map finished runs again from their logs (no new simulation).",
     )
+    _option(
+        p,
+        "--gait",
+        kind=str,
+        default="stride-matched",
+        help="stride-matched or paper (the paper's fixed mask). (default: %(default)s)",
+    )
 
     p = _command(
         commands,
@@ -221,6 +228,18 @@ _RECORD_OPTIONS: tuple[tuple[str, type, str], ...] = (
     ("--mask-speed", float, "Mask speed (joints/s)."),
     ("--gait-interval-deg", float, "Gait: sinusoid phase per joint (deg; paper 45 = 8 a wave)."),
     ("--peak-distance", float, "Gait: joints between the mask's Gaussian peaks (T; 0.9 n)."),
+    ("--mask-sigma1", float, "Gait: width of the mask's trailing Gaussian (joints; paper 5)."),
+    (
+        "--mask-sigma2",
+        float,
+        "Gait: width of the leading Gaussian (joints; paper 9; stride-matched: first cycle's).",
+    ),
+    (
+        "--gait",
+        str,
+        "stride-matched (default: sigma2 re-tuned every cycle so a step is one wavelength) or "
+        "paper (the paper's fixed mask).",
+    ),
     ("--dt", float, "Physics time step (s)."),
     ("--solver-iterations", int, "Bullet solver."),
     ("--control-rate", float, "Sample rate (Hz)."),
@@ -526,6 +545,7 @@ def sweep_command(
     out: Path,
     config: Path | None,
     remap: bool,
+    gait: str,
 ) -> None:
     """Run the paper's Fig. 10 experiment: record and map every (value, tube), resumably."""
     from functools import partial
@@ -545,12 +565,15 @@ def sweep_command(
         summarise,
     )
     from sim.experiment import record_and_map  # lazily: only `record` and `sweep` run physics
+    from sim.gait import GAITS
 
     try:
         cfg = load_config(config)
     except ConfigError as exc:
         fail(str(exc))
     try:
+        if gait not in GAITS:
+            raise SweepError(f"unknown --gait {gait!r}: choose from {', '.join(GAITS)}")
         if jobs < 1:
             raise SweepError(f"--jobs must be at least 1, got {jobs}")
         if tubes < 1:
@@ -575,7 +598,7 @@ def sweep_command(
             if row.get("status") != "ok":
                 bar.console.print(f"run {row['value']:g} seed {row['seed']}: {row['status']}")
 
-        run_one = partial(record_and_map, config=cfg)
+        run_one = partial(record_and_map, config=cfg, gait=gait)
         rows = run_sweep(specs, out, jobs=jobs, run_one=run_one, progress=advance, remap=remap)
     table = Table(title=f"termination error (m) by {param}")
     for col in ("value", "runs", "failed", "raw median [q1, q3]", "optimised median [q1, q3]"):
@@ -622,6 +645,9 @@ def record_command(
     mask_speed: float | None = None,
     gait_interval_deg: float | None = None,
     peak_distance: float | None = None,
+    mask_sigma1: float | None = None,
+    mask_sigma2: float | None = None,
+    gait: str | None = None,
     dt: float | None = None,
     solver_iterations: int | None = None,
     control_rate: float | None = None,
@@ -647,7 +673,7 @@ def record_command(
     if not out.parent.is_dir():
         fail(f"output folder {out.parent} does not exist")
     try:
-        from sim.gait import GaitConfig
+        from sim.gait import gait_config
         from sim.recorder import record
         from sim.tube import TubeConfig
         from sim.world import SimConfig, import_pybullet
@@ -687,13 +713,16 @@ def record_command(
             )
         )
         interval = None if gait_interval_deg is None else math.radians(gait_interval_deg)
-        gait_cfg = GaitConfig(
+        gait_cfg = gait_config(
+            gait,
             **given(
                 joint_amp_deg=joint_amp_deg,
                 mask_speed=mask_speed,
                 interval=interval,
                 peak_distance=peak_distance,
-            )
+                sigma1=mask_sigma1,
+                sigma2=mask_sigma2,
+            ),
         )
         sim_cfg = SimConfig(
             **given(

@@ -11,19 +11,25 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from proprioslam.config import MapConfig
 from proprioslam.pipeline import run as map_run
 from proprioslam.pipeline import write_outputs
 from proprioslam.robot import RobotModel
 from proprioslam.sweep import LOG_FILE, PARAMETERS, RunSpec, write_json
-from sim.gait import GaitConfig
+from sim.gait import gait_config
 from sim.recorder import record
 from sim.tube import TubeConfig
 from sim.world import SimConfig
 
 
-def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None) -> dict[str, Any]:
+def record_and_map(
+    spec: RunSpec, run_dir: Path, config: MapConfig | None = None, gait: str | None = None
+) -> dict[str, Any]:
     """The real run: simulate the spec into `run.mcap` (`LOG_FILE`), then map it into `map/`.
+
+    ``gait``: a name of `sim.gait.GAITS` (None: the default gait).
 
     A complete `run.mcap` (the recorder renames it into place on close) is reused, so a sweep
     interrupted while mapping does not simulate again, and `sweep --remap` maps recorded runs
@@ -40,7 +46,7 @@ def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None
             log,
             TubeConfig(**tube_kw),
             RobotModel(**robot_kw),
-            GaitConfig(),
+            gait_config(gait),
             SimConfig(seed=spec.seed),
             force=True,  # a leftover NAME.partial from an interrupted sweep is replaced
             command_line=["proprioslam", "sweep", f"({spec.name})"],
@@ -50,6 +56,9 @@ def record_and_map(spec: RunSpec, run_dir: Path, config: MapConfig | None = None
             for k, v in result.to_dict().items()
             if not isinstance(v, list)
         }
+        sim_info["sim_gait"] = "paper" if gait == "paper" else "stride-matched"
+        if result.cycle_sigma2:  # what the stride-matching controller settled on
+            sim_info["sim_sigma2_median"] = float(np.median(result.cycle_sigma2))
         write_json(run_dir / "sim.json", sim_info)
     elif (run_dir / "sim.json").is_file():
         sim_info = json.loads((run_dir / "sim.json").read_text())

@@ -12,16 +12,34 @@ sinusoid, so the reset is seamless. Joint angles follow ``proprioslam.robot``:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["GaitConfig", "gaussian", "f_mask", "joint_values", "commanded_angles"]
+from sim.stride_matching import StrideMatchingConfig
+
+__all__ = [
+    "GAITS",
+    "GaitConfig",
+    "commanded_angles",
+    "f_mask",
+    "gait_config",
+    "gaussian",
+    "joint_values",
+]
+
+# `record --gait` / `sweep --gait`: the mask re-tuned every cycle (default), or the paper's
+GAITS = ("stride-matched", "paper")
 
 
 @dataclass(frozen=True)
 class GaitConfig:
-    """Gait parameters (paper values by default); ``T`` and ``reset`` scale with n if None."""
+    """Gait parameters (paper values by default); ``T`` and ``reset`` scale with n if None.
+
+    ``stride_matching`` (on by default; None is the paper's fixed mask) lets the controller
+    re-tune ``sigma2`` every cycle so that the step is a whole in-tube wavelength
+    (`sim.stride_matching`); ``sigma2`` is then the first cycle's value.
+    """
 
     joint_amp_deg: float = 70.0  # jointAmp
     interval: float = 2.0 * math.pi / 8.0  # sampling interval of the static sinusoid (rad)
@@ -30,12 +48,17 @@ class GaitConfig:
     sigma2: float = 9.0
     mask_speed: float = 8.0  # joints per second
     reset: float | None = None  # mask position (joints) where it restarts at 0; None: n + T
+    stride_matching: StrideMatchingConfig | None = field(default_factory=StrideMatchingConfig)
 
     def __post_init__(self) -> None:
         if not self.mask_speed > 0:
             raise ValueError(f"mask_speed must be positive, got {self.mask_speed}")
         if self.sigma1 <= 0 or self.sigma2 <= 0:
             raise ValueError("sigma1 and sigma2 must be positive")
+        if self.stride_matching is not None and not isinstance(
+            self.stride_matching, StrideMatchingConfig
+        ):
+            raise ValueError("stride_matching must be a StrideMatchingConfig or None")
 
     def T(self, n_segments: int) -> float:
         """Distance between the Gaussian peaks, in joints (paper: T = 0.9 n)."""
@@ -60,6 +83,19 @@ class GaitConfig:
             d["reset_at"] = self.reset_at(n_segments)
             d["cycle_time_s"] = self.cycle_time(n_segments)
         return d
+
+
+def gait_config(name: str | None = None, **kw: object) -> GaitConfig:
+    """The gait called ``name`` (one of `GAITS`; None: the default), other fields from ``kw``.
+
+    "paper" is Algorithm 1 with the paper's fixed mask; "stride-matched" re-tunes sigma2 every
+    cycle (`sim.stride_matching`). Unknown names are a ValueError with a one-line message.
+    """
+    if name is not None and name not in GAITS:
+        raise ValueError(f"unknown gait {name!r}: choose from {', '.join(GAITS)}")
+    if name == "paper":
+        kw["stride_matching"] = None
+    return GaitConfig(**kw)  # type: ignore[arg-type]
 
 
 def gaussian(x: np.ndarray, mu: float, sigma: float) -> np.ndarray:

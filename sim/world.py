@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time as _time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from proprioslam.robot import RobotModel
 from sim.gait import GaitConfig, commanded_angles
 from sim.sdf import load_tube
 from sim.snake import SnakeHandles, segment_mass, snake_urdf
+from sim.stride_matching import StrideMatcher
 from sim.tube import Tube, TubeConfig, generate_tube
 
 __all__ = [
@@ -131,6 +132,10 @@ class SimResult:
     start_time_s: float = 0.0  # simulated start procedure (s)
     physics_steps: int = 0
     cycle_progress_m: list[float] = field(default_factory=list)  # middle segment, per cycle
+    # the mask's sigma2 in each completed cycle, and the apex offset the stride-matching
+    # controller measured at its end (None: not measured; both empty with the paper's mask)
+    cycle_sigma2: list[float] = field(default_factory=list)
+    cycle_apex_offset_m: list[float | None] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -456,6 +461,9 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
     head_s0 = float(tube.progress(poses[0, :2])[0])
     cycle_start_s = float(tube.progress(poses[mid, :2])[0])
     cycle_progress: list[float] = []
+    matcher = None
+    if gait.stride_matching is not None:
+        matcher = StrideMatcher(robot, gait.sigma2, gait.stride_matching)
     end_xy = tube.centreline[-1]
     n_samples = 0
     reason = "time_limit"
@@ -466,6 +474,8 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
         q = world.joint_angles()
         sample = Sample(t, sensor(q), commanded, mask, poses)
         on_sample(sample)
+        if matcher is not None:
+            matcher.add(t, sample.measured, mask)
         n_samples += 1
         # The end check projects the head only near the tube's end: it moves centimetres per
         # tick inside the tube, so it cannot pass the end while farther than this from it.
@@ -479,6 +489,8 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
             s_mid = float(tube.progress(poses[mid, :2])[0])
             cycle_progress.append(s_mid - cycle_start_s)
             cycle_start_s = s_mid
+            if matcher is not None:  # the band is empty at the reset: a seamless change
+                gait = replace(gait, sigma2=matcher.cycle_done())
             recent = cycle_progress[-sim.stall_cycles :]
             if len(recent) == sim.stall_cycles and sum(recent) < sim.stall_progress:
                 reason = "stall"
@@ -505,6 +517,8 @@ def _run(world: _World, gait: GaitConfig, on_sample, on_start, stop, wall0: floa
         start_time_s=start_time,
         physics_steps=world.steps,
         cycle_progress_m=cycle_progress,
+        cycle_sigma2=[] if matcher is None else matcher.sigma2_history,
+        cycle_apex_offset_m=[] if matcher is None else matcher.offset_history,
     )
 
 

@@ -146,9 +146,12 @@ def test_compare_sweep_info_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
         "out": Path("s"),
         "config": None,
         "remap": False,
+        "gait": "stride-matched",
     }
     assert cli.main(["sweep", "--param", "p", "--values", "1", "-o", "s", "-j", "2"]) == 0
     assert seen["jobs"] == 2
+    assert cli.main(["sweep", "--param", "p", "--values", "1", "-o", "s", "--gait", "paper"]) == 0
+    assert seen["gait"] == "paper"
     assert (
         cli.main(["sweep", "--param", "p", "--values", "1", "-o", "s", "--first-seed", "-3"]) == 0
     )
@@ -170,7 +173,7 @@ def test_record_options_are_none_unless_given(monkeypatch: pytest.MonkeyPatch) -
         "joint_noise_deg": 0.5,
         "solver_iterations": 20,
     }
-    assert seen["force"] is False and len(seen) == 36
+    assert seen["force"] is False and len(seen) == 39
 
 
 def test_an_interrupt_is_exit_130_without_a_traceback(

@@ -49,3 +49,29 @@ def test_record_takes_the_gait_interval_in_degrees_and_the_peak_distance(
     result = run_cli(capsys, "record", "--out", tmp_path / "r.mcap", *args)
     assert "stop here" in result.output
     assert seen["gait"] == GaitConfig(interval=math.radians(36.0), peak_distance=30.0)
+
+
+def test_record_takes_the_gait_and_the_mask_widths(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    seen = stopped_recorder(monkeypatch)
+    from sim.gait import GaitConfig
+
+    out = tmp_path / "r.mcap"
+    result = run_cli(capsys, "record", "--out", out, "--gait", "paper", "--mask-sigma2", "7.5")
+    assert "stop here" in result.output
+    assert seen["gait"] == GaitConfig(sigma2=7.5, stride_matching=None)
+    result = run_cli(capsys, "record", "--out", out, "--mask-sigma1", "4")
+    assert seen["gait"] == GaitConfig(sigma1=4.0)  # the default gait: stride-matched
+
+
+def test_record_refuses_an_unknown_gait_in_one_line(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    stopped_recorder(monkeypatch)
+    result = run_cli(capsys, "record", "--out", tmp_path / "r.mcap", "--gait", "fast")
+    assert result.exit_code == 1
+    assert result.output.strip() == (
+        "error: unknown gait 'fast': choose from stride-matched, paper"
+    )
+    assert not (tmp_path / "r.mcap").exists()

@@ -205,6 +205,7 @@ def test_box_plot_has_one_panel_per_parameter(tmp_path: Path) -> None:
         (["--param", "wall-friction", "--values", "0.1,abc"], "not a number in --values"),
         (["--param", "wall-friction", "--values", "0.1", "--jobs", "0"], "--jobs must be"),
         (["--param", "wall-friction", "--values", "0.1", "--tubes", "0"], "--tubes must be"),
+        (["--param", "wall-friction", "--values", "0.1", "--gait", "fast"], "unknown --gait"),
     ],
 )
 def test_cli_sweep_bad_arguments_are_one_line(

@@ -30,6 +30,8 @@ def test_tiny_wall_friction_sweep_end_to_end(
         (0.9, 1),
     ]
     assert all(r["status"] == "ok" for r in rows), [r["status"] for r in rows]
+    assert all(r["sim_gait"] == "stride-matched" for r in rows)  # the default gait
+    assert all(4.0 <= float(r["sim_sigma2_median"]) <= 12.0 for r in rows)
     for r in rows:
         for key in ("termination_error_raw_m", "termination_error_optimised_m"):
             assert math.isfinite(float(r[key])) and float(r[key]) >= 0.0
