@@ -6,10 +6,13 @@
     .venv/bin/python bench/sim_physics.py completion --seeds 0 1 2   # 20 m tubes completed
     .venv/bin/python bench/sim_physics.py blocky --seeds 0 1 2  # piecewise-straight walls
     .venv/bin/python bench/sim_physics.py zigzag --seeds 0 1    # corners, constant width
+    .venv/bin/python bench/sim_physics.py stride   # paper vs stride-matched gait, per friction
 
 ``--dt`` and ``--solver-iterations`` override the defaults to compare settings; such results are
 kept under their own key (e.g. ``frictionless@solver_iterations=10``), as are runs given a
 ``--tag`` (``completion@TAG``: e.g. the same seeds after a change of the simulator code).
+``--gait paper`` runs a section with the paper's fixed mask instead of the default
+stride-matched gait (key ``SECTION@gait=paper``).
 
 Each section is merged into bench/results/sim_physics.json (written atomically) together with
 the command line, the configs and the machine, so every number says where it came from. Run
@@ -33,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from proprioslam.atomic import atomic_write_text
 from proprioslam.robot import RobotModel  # noqa: E402
-from sim.gait import GaitConfig  # noqa: E402
+from sim.gait import GaitConfig, gait_config  # noqa: E402
+from sim.stride_matching import apex_offset, apexes_world  # noqa: E402
 from sim.tube import Tube, TubeConfig, arc_tube, generate_tube  # noqa: E402
 from sim.world import SimConfig, anchor_slip, simulate, simulate_tube  # noqa: E402
 
@@ -72,9 +76,9 @@ def _stats(values) -> dict:
     }
 
 
-def _run_tube(tube, sim: SimConfig, tail_s: float) -> dict:
+def _run_tube(tube, sim: SimConfig, tail_s: float, gait: GaitConfig | None = None) -> dict:
     samples: list = []
-    result = simulate_tube(tube, ROBOT, GAIT, sim, samples.append, tail_s=tail_s)
+    result = simulate_tube(tube, ROBOT, gait or GAIT, sim, samples.append, tail_s=tail_s)
     t = np.array([s.t for s in samples])
     mask = np.array([s.mask for s in samples])
     poses = np.array([s.segment_poses for s in samples])
@@ -87,6 +91,43 @@ def _run_tube(tube, sim: SimConfig, tail_s: float) -> dict:
         "anchor_slip_m": _stats(slip),
         "wall_time_s": result.wall_time_s,
     }
+
+
+def stride(args) -> dict:
+    """Paper vs stride-matched gait in a straight W 0.42 m tube, per wall friction: step per
+    cycle, the controller's sigma2 and measured apex offset, and the TRUE apex offset (rest
+    postures at the cycle ends placed by the true middle-segment poses) against the last."""
+    rows = {}
+    for mu in args.frictions:
+        for name in ("paper", "stride-matched"):
+            gait = gait_config(name)
+            cycle = gait.cycle_time(ROBOT.n_segments)
+            samples: list = []
+            tube = arc_tube(14.0, math.inf, 0.42, TubeConfig(wall_friction=mu))
+            result = simulate_tube(
+                tube, ROBOT, gait, _sim(max_time=args.cycles * cycle), samples.append, tail_s=1.0
+            )
+            t = np.array([s.t for s in samples])
+            ends = [0] + [
+                int(np.searchsorted(t, (c + 1) * cycle - 1e-9)) for c in range(result.cycles)
+            ]
+            placed = [
+                apexes_world(samples[k].measured, samples[k].segment_poses[ROBOT.middle], ROBOT)
+                for k in ends
+            ]
+            true = [apex_offset(a, b) for a, b in zip(placed[:-1], placed[1:], strict=True)]
+            rows[f"{mu:g}/{name}"] = {
+                "cycle_progress_m": result.cycle_progress_m,
+                "cycle_sigma2": result.cycle_sigma2,
+                "cycle_apex_offset_m": result.cycle_apex_offset_m,
+                "true_apex_offset_m": true,
+            }
+            print(
+                f"mu={mu:g} {name}: step {np.round(result.cycle_progress_m, 3)}, sigma2 "
+                f"{np.round(result.cycle_sigma2, 2)}, true apex offset {np.round(true, 3)}",
+                flush=True,
+            )
+    return {"cycles_per_run": args.cycles, "width_m": 0.42, "rows": rows}
 
 
 def _centred_tail(length: float) -> float:
@@ -316,13 +357,21 @@ def main() -> None:
     z.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     z.add_argument("--cycles", type=int, default=3)
     z.add_argument("--amplitudes", type=float, nargs="+", default=[0.005, 0.001])
-    for sp in (a, b, f, c, k, z):
+    st = sub.add_parser("stride")
+    st.add_argument("--cycles", type=int, default=6)
+    st.add_argument("--frictions", type=float, nargs="+", default=[0.1, 0.3, 0.6, 0.9, 1.2])
+    for sp in (a, b, f, c, k, z, st):
+        sp.add_argument("--gait", choices=["stride-matched", "paper"], default="stride-matched")
         sp.add_argument("--dt", type=float, default=None, help="physics step (s), e.g. 1/480")
         sp.add_argument("--solver-iterations", type=int, default=None)
         sp.add_argument("--tag", default=None, help="store the results under SECTION@TAG")
     args = ap.parse_args()
     if args.tag:
         TAGS.append(args.tag)
+    if args.gait != "stride-matched" and args.what != "stride":
+        global GAIT
+        GAIT = gait_config(args.gait)
+        TAGS.append(f"gait={args.gait}")
     if args.dt is not None:
         SIM_OVERRIDES["dt"] = args.dt
     if args.solver_iterations is not None:
@@ -333,6 +382,7 @@ def main() -> None:
         "friction": friction,
         "frictionless": frictionless,
         "blocky": blocky,
+        "stride": stride,
     }
     data = {**table, "completion": completion}[args.what](args)
     _save(_section(args.what), data)

@@ -808,10 +808,7 @@ def info_command(log: Path, allow_truncated: bool) -> None:
         f"robot: {r.n_segments} segments of {r.segment_length:g} x {r.segment_width:g} x "
         f"{r.segment_height:g} m, joint limit {math.degrees(r.joint_limit_rad):.0f} deg, "
         f"max torque {r.max_torque:g} N m",
-        "gait: "
-        + ", ".join(
-            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in run.gait.items()
-        ),
+        "gait: " + ", ".join(_gait_item(k, v) for k, v in run.gait.items()),
         f"prior: tube width {run.prior['width_min']:g} to {run.prior['width_max']:g} m",
     ]
     for topic, (schema, count, rate) in info.topics.items():
@@ -824,10 +821,28 @@ def info_command(log: Path, allow_truncated: bool) -> None:
             f"outcome: {o.get('reason', '?')}, {o.get('progress_m', math.nan):.2f} m along the "
             f"tube, {o.get('cycles', '?')} cycles"
         )
+        sigma2 = [v for v in o.get("cycle_sigma2") or [] if isinstance(v, int | float)]
+        if sigma2:  # the stride-matching controller's record
+            offsets = [abs(v) for v in o.get("cycle_apex_offset_m") or [] if v is not None]
+            tail = sorted(offsets[len(offsets) // 2 :])  # once it has settled
+            settled = f"median {1e3 * tail[len(tail) // 2]:.0f} mm, last half" if tail else "-"
+            lines.append(
+                f"stride matching: sigma2 {sigma2[0]:g} -> {sigma2[-1]:.2f} "
+                f"(median {sorted(sigma2)[len(sigma2) // 2]:.2f}); apex offset {settled}"
+            )
     lines.append("problems: " + ("; ".join(run.warnings) if run.warnings else "none"))
     print("\n".join(lines))
     for warning in run.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+
+
+def _gait_item(key: str, value: object) -> str:
+    """One `key=value` of the gait record; the stride-matching controller as on/off."""
+    if key == "stride_matching":
+        if not isinstance(value, dict):
+            return "stride_matching=off (the paper's fixed mask)"
+        return f"stride_matching=on (gain {value.get('gain', '?')})"
+    return f"{key}={value:g}" if isinstance(value, float) else f"{key}={value}"
 
 
 if __name__ == "__main__":  # python -m proprioslam.cli ...

@@ -72,7 +72,14 @@ class MatchConfig:
     nm_max_fev: int = 3000
     # Rejection of bad fits.
     max_rms_m: float = 0.03  # residual RMS over all 6k distances
-    min_overlap_m: float = 0.8  # shortest compared section over the three curves
+    # Shortest compared section over the three curves. 0.8 until session 12; the
+    # stride-matched gait (sim.stride_matching) steps ~0.8 m instead of 0.66, so stable poses
+    # two apart overlap by only 0.6-0.8 m of wall. Without those matches no match triangle can
+    # take back a span-1 match the odometry gate rejected at a slip (friction 0.9 seed 12: a
+    # 28 mrad slip stayed, termination error 0.35 m). 0.6 on 24 stride-matched 20 m logs:
+    # termination error 0.076 -> 0.053 m, IoU 0.881 -> 0.907, precision 0.916 -> 0.959; on
+    # the 40 paper-gait logs the same maps (0.067 m, goal 23/40 both).
+    min_overlap_m: float = 0.6
     max_shift_m: float = 0.6  # distance of the fit from the odometry guess
     max_rotation_rad: float = math.radians(20.0)
     # Gates of gate_against_odometry (the pipeline's, on contours estimated from postures).

@@ -232,6 +232,23 @@ def test_bad_fits_are_rejected_with_a_reason():
         match_contours(a, d, guess, MatchConfig(optimiser="simplex"))
 
 
+def test_the_overlap_gate_accepts_0_6_m_of_shared_wall_by_default():
+    """Stable poses two strides of the stride-matched gait apart share 0.6-0.8 m of wall: the
+    default accepts them (0.8 m, the old default, does not); less than 0.6 m is rejected."""
+    tube = TUBES["s_bend"]
+    pa = snake_in_tube(tube, ROBOT, 8.0)
+    a = extract_contours(pa.q, ROBOT)
+    pb, pc = snake_in_tube(tube, ROBOT, 10.0), snake_in_tube(tube, ROBOT, 10.1)
+    b, c = extract_contours(pb.q, ROBOT), extract_contours(pc.q, ROBOT)
+    m = match_contours(a, b, relative(pa.pose, pb.pose), MatchConfig())
+    assert m[3] and 0.6 < m[5]["overlap_m"] < 0.8, m[4]
+    assert _err(m[0], relative(pa.pose, pb.pose))[0] < 0.02
+    m = match_contours(a, b, relative(pa.pose, pb.pose), MatchConfig(min_overlap_m=0.8))
+    assert not m[3] and m[4].startswith("overlap")
+    m = match_contours(a, c, relative(pa.pose, pc.pose), MatchConfig())
+    assert not m[3] and m[4] == f"overlap {m[5]['overlap_m']:.2f} m < 0.60 m"
+
+
 def test_only_a_fit_far_from_the_guess_counts_as_the_odometry_disagreeing():
     """Shift and rotation gates compare the fit with the odometry guess, so a match they
     reject is marked ``odometry_rejected`` (a match cycle may take it back); a fit rejected
