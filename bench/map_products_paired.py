@@ -1,7 +1,7 @@
 """Two `map_products.py --json` results on the same logs, compared run by run (issue 8).
 
 Usage: .venv/bin/python bench/map_products_paired.py BEFORE.json AFTER.json [--keys K ...]
-       [--per-run]
+       [--per-run] [--by-run-name]
 
 Why: one estimator change moves each run's drift its own way (a 20 m run's heading error is a
 random walk over ~35 graph edges), so a mean over a few runs says little; what tells a change
@@ -9,6 +9,8 @@ from noise is how many runs it made better and worse on the same logs, and by ho
 For each figure: runs better / worse (errors: lower is better), the median and mean change,
 and the means before and after; then issue 8's goal count (IoU >= 0.85 and precision >= 0.9)
 in the first-pose frame and after the SE(2) fit. Only logs in both files are compared.
+``--by-run-name`` pairs runs by their sweep folder's name (``wall-friction_0.9_L20_seed3``)
+instead of the log path: the same tubes recorded twice, e.g. with two gaits.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 from map_products import goal_met
@@ -30,11 +33,13 @@ DEFAULT_KEYS = (
 LOWER_IS_BETTER = ("termination_error", "area_outside", "deviation", "ate_")
 
 
-def load_runs(path: str) -> dict[str, dict]:
-    """The rows of a results file, by log path."""
+def load_runs(path: str, by_run_name: bool = False) -> dict[str, dict]:
+    """The rows of a results file, by log path (or by the log's folder name)."""
     try:
         with open(path) as f:
             data = json.load(f)
+        if by_run_name:
+            return {Path(row["log"]).parent.name: row for row in data["runs"]}
         return {row["log"]: row for row in data["runs"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise SystemExit(f"error: {path}: not a map_products results file ({exc})") from None
@@ -67,8 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("after")
     ap.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="figures to compare")
     ap.add_argument("--per-run", action="store_true", help="also print every log's figures")
+    ap.add_argument(
+        "--by-run-name", action="store_true", help="pair by the log's folder name, not its path"
+    )
     args = ap.parse_args(argv)
-    before, after = load_runs(args.before), load_runs(args.after)
+    before = load_runs(args.before, args.by_run_name)
+    after = load_runs(args.after, args.by_run_name)
     common = [k for k in before if k in after]
     if not common:
         raise SystemExit("error: the two results files share no log")

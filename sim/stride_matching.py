@@ -42,6 +42,10 @@ class StrideMatchingConfig:
     """The controller's settings (`GaitConfig.stride_matching`; None there: the paper's mask)."""
 
     gain: float = 0.6  # share of the measured offset corrected per cycle
+    # the apex offset to hold (m): 0 re-touches the last stable pose's spots; a few cm behind
+    # (< 0) spreads the touched spots along the wall over the cycles (more contact coverage)
+    # at the cost of consecutive contours through different wall points
+    target_offset_m: float = 0.0
     # d stride / d sigma2 (m): measured -0.06 to -0.08 between sigma2 6 and 9 (see module doc)
     stride_per_sigma2_m: float = -0.07
     sigma2_min: float = 5.0  # keep the leading Gaussian no narrower than the trailing one
@@ -57,6 +61,8 @@ class StrideMatchingConfig:
             raise ValueError("stride_per_sigma2_m must be < 0 (a wider band shortens the step)")
         if not 0 < self.sigma2_min <= self.sigma2_max:
             raise ValueError("need 0 < sigma2_min <= sigma2_max")
+        if not (math.isfinite(self.target_offset_m) and abs(self.target_offset_m) < 0.3):
+            raise ValueError(f"target_offset_m must be within +-0.3 m, got {self.target_offset_m}")
         if not self.max_step > 0 or not self.rest_average_s > 0 or not self.history_s > 0:
             raise ValueError("max_step, rest_average_s and history_s must be positive")
 
@@ -137,7 +143,8 @@ class StrideMatcher:
         self.sigma2_history.append(self.sigma2)
         self.offset_history.append(offset)
         if offset is not None:
-            step = self.cfg.gain * offset / -self.cfg.stride_per_sigma2_m
+            error = offset - self.cfg.target_offset_m
+            step = self.cfg.gain * error / -self.cfg.stride_per_sigma2_m
             step = float(np.clip(step, -self.cfg.max_step, self.cfg.max_step))
             lo, hi = self.cfg.sigma2_min, self.cfg.sigma2_max
             self.sigma2 = float(np.clip(self.sigma2 + step, lo, hi))

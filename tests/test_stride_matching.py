@@ -123,6 +123,14 @@ def test_controller_steps_sigma2_by_gain_times_offset_over_the_sensitivity() -> 
     assert m.offset_history == [-0.12, 0.035, None, 0.5, -0.5]
 
 
+def test_controller_holds_the_target_offset() -> None:
+    m = _matcher_returning([-0.06, -0.10], gain=0.5, target_offset_m=-0.06)
+    _feed_cycle(m, 0.0)
+    assert m.cycle_done() == 9.0  # at the target: unchanged
+    _feed_cycle(m, 10.0)
+    assert m.cycle_done() == pytest.approx(9.0 - 0.5 * 0.04 / 0.07)
+
+
 def test_controller_keeps_sigma2_within_bounds() -> None:
     m = _matcher_returning([-0.4] * 6, gain=1.0, max_step=3.0, sigma2_min=6.0)
     for c in range(6):
@@ -140,6 +148,7 @@ def test_controller_keeps_sigma2_within_bounds() -> None:
         {"stride_per_sigma2_m": 0.07},
         {"sigma2_min": 9.0, "sigma2_max": 8.0},
         {"max_step": 0.0},
+        {"target_offset_m": 0.5},
     ],
 )
 def test_bad_controller_settings_are_errors(bad: dict) -> None:
