@@ -14,6 +14,7 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
@@ -239,6 +240,11 @@ _RECORD_OPTIONS: tuple[tuple[str, type, str], ...] = (
         str,
         "stride-matched (default: sigma2 re-tuned every cycle so a step is one wavelength) or "
         "paper (the paper's fixed mask).",
+    ),
+    (
+        "--stride-target-offset",
+        float,
+        "Stride matching: apex offset to hold (m; 0 re-touches the last spots, < 0 spreads them).",
     ),
     ("--dt", float, "Physics time step (s)."),
     ("--solver-iterations", int, "Bullet solver."),
@@ -648,6 +654,7 @@ def record_command(
     mask_sigma1: float | None = None,
     mask_sigma2: float | None = None,
     gait: str | None = None,
+    stride_target_offset: float | None = None,
     dt: float | None = None,
     solver_iterations: int | None = None,
     control_rate: float | None = None,
@@ -724,6 +731,11 @@ def record_command(
                 sigma2=mask_sigma2,
             ),
         )
+        if stride_target_offset is not None:
+            if gait_cfg.stride_matching is None:
+                raise ValueError("--stride-target-offset needs the stride-matched gait")
+            matching = replace(gait_cfg.stride_matching, target_offset_m=stride_target_offset)
+            gait_cfg = replace(gait_cfg, stride_matching=matching)
         sim_cfg = SimConfig(
             **given(
                 dt=dt,

@@ -173,7 +173,7 @@ def test_record_options_are_none_unless_given(monkeypatch: pytest.MonkeyPatch) -
         "joint_noise_deg": 0.5,
         "solver_iterations": 20,
     }
-    assert seen["force"] is False and len(seen) == 39
+    assert seen["force"] is False and len(seen) == 40
 
 
 def test_an_interrupt_is_exit_130_without_a_traceback(

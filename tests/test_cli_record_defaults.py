@@ -63,6 +63,13 @@ def test_record_takes_the_gait_and_the_mask_widths(
     assert seen["gait"] == GaitConfig(sigma2=7.5, stride_matching=None)
     result = run_cli(capsys, "record", "--out", out, "--mask-sigma1", "4")
     assert seen["gait"] == GaitConfig(sigma1=4.0)  # the default gait: stride-matched
+    result = run_cli(capsys, "record", "--out", out, "--stride-target-offset", "-0.06")
+    assert seen["gait"].stride_matching.target_offset_m == -0.06
+    result = run_cli(
+        capsys, "record", "--out", out, "--gait", "paper", "--stride-target-offset", "-0.06"
+    )
+    assert result.exit_code == 1
+    assert "--stride-target-offset needs the stride-matched gait" in result.output
 
 
 def test_record_refuses_an_unknown_gait_in_one_line(
