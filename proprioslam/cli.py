@@ -564,6 +564,7 @@ def sweep_command(
     from proprioslam.config import ConfigError, load_config
     from proprioslam.sweep import (
         SweepError,
+        check_resume,
         make_grid,
         missing_logs,
         parse_values,
@@ -586,6 +587,7 @@ def sweep_command(
             raise SweepError(f"--tubes must be at least 1, got {tubes}")
         seeds = range(first_seed, first_seed + tubes)
         specs = make_grid(param, parse_values(values), seeds, length)
+        check_resume(out, {"gait": gait}, remap)
     except SweepError as exc:
         fail(str(exc))
     if remap and (missing := missing_logs(specs, out)):
@@ -605,7 +607,15 @@ def sweep_command(
                 bar.console.print(f"run {row['value']:g} seed {row['seed']}: {row['status']}")
 
         run_one = partial(record_and_map, config=cfg, gait=gait)
-        rows = run_sweep(specs, out, jobs=jobs, run_one=run_one, progress=advance, remap=remap)
+        rows = run_sweep(
+            specs,
+            out,
+            jobs=jobs,
+            run_one=run_one,
+            progress=advance,
+            remap=remap,
+            settings={"gait": gait},
+        )
     table = Table(title=f"termination error (m) by {param}")
     for col in ("value", "runs", "failed", "raw median [q1, q3]", "optimised median [q1, q3]"):
         table.add_column(col, justify="right")

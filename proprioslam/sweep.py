@@ -219,6 +219,24 @@ def missing_logs(specs: Sequence[RunSpec], out: str | Path) -> list[RunSpec]:
     return [s for s in specs if not (Path(out) / "runs" / s.name / LOG_FILE).is_file()]
 
 
+def check_resume(out: Path, settings: dict[str, Any], remap: bool) -> dict[str, Any]:
+    """The settings an earlier run of the sweep in ``out`` kept in sweep.json ({} if none);
+    SweepError if a resume (not a remap) would record new runs with other settings."""
+    try:
+        data = json.loads((Path(out) / "sweep.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    previous = data.get("settings") if isinstance(data, dict) else None
+    previous = dict(previous) if isinstance(previous, dict) else {}
+    for key, value in settings.items():
+        if not remap and key in previous and previous[key] != value:
+            raise SweepError(
+                f"{out} was recorded with {key} {previous[key]!r}, not {value!r}: resume it "
+                f"with the same {key} or give another --out"
+            )
+    return previous
+
+
 def run_sweep(
     specs: Sequence[RunSpec],
     out: str | Path,
@@ -227,6 +245,7 @@ def run_sweep(
     run_one: RunOne,
     progress: Progress | None = None,
     remap: bool = False,
+    settings: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every spec not yet complete in `jobs` worker processes; return all rows.
 
@@ -234,12 +253,22 @@ def run_sweep(
     interrupted sweep leaves a consistent table of what is done. With ``remap`` finished runs
     are done again too: the real `run_one` reuses a run's complete log, so this maps every
     recorded run with the current estimator and config without simulating again.
+    ``settings`` (e.g. the gait) are kept in sweep.json; resuming a sweep recorded with other
+    settings is an error, as its new runs would not be comparable with the old ones (a remap
+    simulates nothing, so it may).
     """
     if jobs < 1:
         raise SweepError(f"--jobs must be at least 1, got {jobs}")
     out = Path(out)
+    settings = dict(settings or {})
+    previous = check_resume(out, settings, remap)
     make_parent(out / "sweep.json")
-    write_json(out / "sweep.json", {"runs": [asdict(s) for s in specs], "n_runs": len(specs)})
+    record = {"runs": [asdict(s) for s in specs], "n_runs": len(specs)}
+    # a remap keeps what the logs were recorded with; a resume has checked they agree
+    merged = {**settings, **previous} if remap else {**previous, **settings}
+    if merged:
+        record["settings"] = merged
+    write_json(out / "sweep.json", record)
     rows: list[dict[str, Any] | None] = [None] * len(specs)
     pending: list[int] = []
     done = 0

@@ -42,11 +42,12 @@ def record_and_map(
     log = run_dir / LOG_FILE
     sim_info: dict[str, Any] = {}
     if not log.is_file():
+        gait_cfg = gait_config(gait)
         _, result = record(
             log,
             TubeConfig(**tube_kw),
             RobotModel(**robot_kw),
-            gait_config(gait),
+            gait_cfg,
             SimConfig(seed=spec.seed),
             force=True,  # a leftover NAME.partial from an interrupted sweep is replaced
             command_line=["proprioslam", "sweep", f"({spec.name})"],
@@ -56,7 +57,7 @@ def record_and_map(
             for k, v in result.to_dict().items()
             if not isinstance(v, list)
         }
-        sim_info["sim_gait"] = "paper" if gait == "paper" else "stride-matched"
+        sim_info["sim_gait"] = "paper" if gait_cfg.stride_matching is None else "stride-matched"
         if result.cycle_sigma2:  # what the stride-matching controller settled on
             sim_info["sim_sigma2_median"] = float(np.median(result.cycle_sigma2))
         write_json(run_dir / "sim.json", sim_info)

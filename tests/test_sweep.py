@@ -268,3 +268,31 @@ def test_missing_logs_are_the_runs_without_a_log(tmp_path: Path) -> None:
     (tmp_path / "runs" / specs[1].name / sweep.LOG_FILE).write_bytes(b"log")
     (tmp_path / "runs" / specs[2].name).mkdir(parents=True)  # a folder, but no log in it
     assert sweep.missing_logs(specs, tmp_path) == [specs[0], specs[2]]
+
+
+def test_resuming_a_sweep_with_another_gait_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Its new runs would not be comparable with the recorded ones; a remap may (no physics)."""
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"runs": [], "settings": {"gait": "paper"}}))
+    args = ["sweep", "--param", "wall-friction", "--values", "0.1", "--out", out]
+    res = run_cli(capsys, *args)
+    assert res.exit_code == 1
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "recorded with gait 'paper', not 'stride-matched'" in lines[0]
+    assert json.loads((out / "sweep.json").read_text())["settings"] == {"gait": "paper"}
+    assert not (out / "runs").exists()
+
+
+def test_sweep_json_keeps_the_settings(tmp_path: Path) -> None:
+    specs = sweep.make_grid("wall-friction", [0.1], [0], 3.0)
+    run_sweep, fake_run = sweep.run_sweep, fake_run_one
+    run_sweep(specs, tmp_path, run_one=fake_run, settings={"gait": "paper"})
+    assert json.loads((tmp_path / "sweep.json").read_text())["settings"] == {"gait": "paper"}
+    # a remap with another gait maps the same logs: the record keeps what they were made with
+    run_sweep(specs, tmp_path, run_one=fake_run, remap=True, settings={"gait": "stride-matched"})
+    assert json.loads((tmp_path / "sweep.json").read_text())["settings"] == {"gait": "paper"}
+    with pytest.raises(SweepError, match="recorded with gait 'paper'"):
+        run_sweep(specs, tmp_path, run_one=fake_run, settings={"gait": "stride-matched"})
