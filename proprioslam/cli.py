@@ -847,10 +847,15 @@ def info_command(log: Path, allow_truncated: bool) -> None:
         if sigma2:  # the stride-matching controller's record
             offsets = [abs(v) for v in o.get("cycle_apex_offset_m") or [] if v is not None]
             tail = sorted(offsets[len(offsets) // 2 :])  # once it has settled
-            settled = f"median {1e3 * tail[len(tail) // 2]:.0f} mm, last half" if tail else "-"
+            settled = (
+                f"median |offset| {1e3 * tail[len(tail) // 2]:.0f} mm over the last half of the "
+                "cycles"
+                if tail
+                else "not measured"
+            )
             lines.append(
                 f"stride matching: sigma2 {sigma2[0]:g} -> {sigma2[-1]:.2f} "
-                f"(median {sorted(sigma2)[len(sigma2) // 2]:.2f}); apex offset {settled}"
+                f"(median {sorted(sigma2)[len(sigma2) // 2]:.2f}); {settled}"
             )
     lines.append("problems: " + ("; ".join(run.warnings) if run.warnings else "none"))
     print("\n".join(lines))
