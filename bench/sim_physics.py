@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from proprioslam.atomic import atomic_write_text
 from proprioslam.robot import RobotModel  # noqa: E402
 from sim.gait import GaitConfig, gait_config  # noqa: E402
-from sim.stride_matching import apex_offset, apexes_world  # noqa: E402
+from sim.stride_matching import true_apex_offsets  # noqa: E402
 from sim.tube import Tube, TubeConfig, arc_tube, generate_tube  # noqa: E402
 from sim.world import SimConfig, anchor_slip, simulate, simulate_tube  # noqa: E402
 
@@ -76,9 +76,9 @@ def _stats(values) -> dict:
     }
 
 
-def _run_tube(tube, sim: SimConfig, tail_s: float, gait: GaitConfig | None = None) -> dict:
+def _run_tube(tube, sim: SimConfig, tail_s: float) -> dict:
     samples: list = []
-    result = simulate_tube(tube, ROBOT, gait or GAIT, sim, samples.append, tail_s=tail_s)
+    result = simulate_tube(tube, ROBOT, GAIT, sim, samples.append, tail_s=tail_s)
     t = np.array([s.t for s in samples])
     mask = np.array([s.mask for s in samples])
     poses = np.array([s.segment_poses for s in samples])
@@ -107,15 +107,7 @@ def stride(args) -> dict:
             result = simulate_tube(
                 tube, ROBOT, gait, _sim(max_time=args.cycles * cycle), samples.append, tail_s=1.0
             )
-            t = np.array([s.t for s in samples])
-            ends = [0] + [
-                int(np.searchsorted(t, (c + 1) * cycle - 1e-9)) for c in range(result.cycles)
-            ]
-            placed = [
-                apexes_world(samples[k].measured, samples[k].segment_poses[ROBOT.middle], ROBOT)
-                for k in ends
-            ]
-            true = [apex_offset(a, b) for a, b in zip(placed[:-1], placed[1:], strict=True)]
+            true = true_apex_offsets(samples, ROBOT, cycle, result.cycles)
             rows[f"{mu:g}/{name}"] = {
                 "cycle_progress_m": result.cycle_progress_m,
                 "cycle_sigma2": result.cycle_sigma2,

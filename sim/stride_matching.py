@@ -25,7 +25,7 @@ building blocks (motion model, sinusoid features), never ground truth.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
@@ -34,7 +34,13 @@ from proprioslam.contour import ContourError, find_sinusoid_features
 from proprioslam.motion_model import MotionModelConfig, estimate_motion
 from proprioslam.robot import RobotModel, transform_points
 
-__all__ = ["StrideMatchingConfig", "StrideMatcher", "apex_offset", "apexes_world"]
+__all__ = [
+    "StrideMatchingConfig",
+    "StrideMatcher",
+    "apex_offset",
+    "apexes_world",
+    "true_apex_offsets",
+]
 
 
 @dataclass(frozen=True)
@@ -65,9 +71,6 @@ class StrideMatchingConfig:
             raise ValueError(f"target_offset_m must be within +-0.3 m, got {self.target_offset_m}")
         if not self.max_step > 0 or not self.rest_average_s > 0 or not self.history_s > 0:
             raise ValueError("max_step, rest_average_s and history_s must be positive")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def apexes_world(q: np.ndarray, pose: np.ndarray, robot: RobotModel) -> tuple[np.ndarray, ...]:
@@ -102,6 +105,22 @@ def apex_offset(
             if abs(along) <= 0.5 * spacing:
                 offsets.append(along)
     return float(np.median(offsets)) if offsets else None
+
+
+def true_apex_offsets(
+    samples: list, robot: RobotModel, cycle_time_s: float, cycles: int
+) -> list[float | None]:
+    """The apex offset of every completed cycle as the TRUE poses give it: the rest postures
+    at the start and at each cycle's end (the controller's reset sample) placed by the
+    simulator's middle-segment poses. For checking the controller (tests, bench), never by it.
+    ``samples``: the simulator's `Sample`s of the run, in order."""
+    t = np.array([s.t for s in samples])
+    ends = [0] + [int(np.searchsorted(t, (c + 1) * cycle_time_s - 1e-9)) for c in range(cycles)]
+    placed = [
+        apexes_world(samples[k].measured, samples[k].segment_poses[robot.middle], robot)
+        for k in ends
+    ]
+    return [apex_offset(a, b) for a, b in zip(placed[:-1], placed[1:], strict=True)]
 
 
 @dataclass

@@ -15,7 +15,13 @@ from synthetic_concertina import make_concertina
 
 from proprioslam.robot import RobotModel
 from sim.gait import GAITS, GaitConfig, commanded_angles, gait_config
-from sim.stride_matching import StrideMatcher, StrideMatchingConfig, apex_offset, apexes_world
+from sim.stride_matching import (
+    StrideMatcher,
+    StrideMatchingConfig,
+    apex_offset,
+    apexes_world,
+    true_apex_offsets,
+)
 
 ROBOT = RobotModel()
 
@@ -208,11 +214,9 @@ def test_stride_matching_closes_the_offset_in_a_straight_tube_at_friction_0_9() 
     assert measured[0] < -0.1  # the paper's mask: 12-15 cm short
     assert abs(measured[-1]) < 0.02
     # the truth: apexes of the rest postures at the cycle ends, placed by the true poses
-    t = np.array([s.t for s in samples])
-    ends = [int(np.searchsorted(t, (c + 1) * gait.cycle_time(ROBOT.n_segments))) for c in range(5)]
-    mid = ROBOT.middle
-    placed = [apexes_world(samples[k].measured, samples[k].segment_poses[mid], ROBOT) for k in ends]
-    true_last = apex_offset(placed[-2], placed[-1])
+    true = true_apex_offsets(samples, ROBOT, gait.cycle_time(ROBOT.n_segments), cycles)
+    assert len(true) == cycles and true[0] < -0.1  # the paper's mask, for real
+    true_last = true[-1]
     assert abs(true_last) < 0.02
     assert abs(measured[-1] - true_last) < 0.005
     assert result.cycle_progress_m[-1] > result.cycle_progress_m[0] + 0.08  # a longer step
