@@ -695,8 +695,6 @@ def record_command(
         from sim.tube import TubeConfig
         from sim.world import SimConfig, import_pybullet
 
-        import_pybullet()  # its build banner must not reach our stdout
-
         def given(**kw: object) -> dict:
             """Only the options the user set: every default lives in its config dataclass."""
             return {k: v for k, v in kw.items() if v is not None}
@@ -759,6 +757,9 @@ def record_command(
                 seed=noise_seed,
             )
         )
+        # after the configs: a bad option is then one line, without pybullet's build banner
+        # (which must not reach our stdout either)
+        import_pybullet()
     except ImportError as exc:
         fail(f"the simulator needs pybullet ({exc})")
     except ValueError as exc:

@@ -94,6 +94,27 @@ def test_record_bad_parameter_is_one_line(
     assert not (tmp_path / "r.mcap").exists()
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--gait", "fast"], "error: unknown gait 'fast': choose from stride-matched, paper"),
+        (["--wall-style", "nope"], "error: wall_style must be one of"),
+    ],
+)
+def test_record_bad_option_in_a_fresh_process_is_one_line(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    """In a new process pybullet is imported only once the options are good, so its build
+    banner does not come before the error."""
+    out = tmp_path / "r.mcap"
+    proc = subprocess.run(
+        [str(EXE), "record", "--out", str(out), *args], capture_output=True, text=True
+    )
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith(message), proc.stderr
+    assert not out.exists() and not (tmp_path / "r.mcap.partial").exists()
+
+
 # ---------------------------------------------------------------- killed writers
 WRITER_CHILD = """
 import sys, time
