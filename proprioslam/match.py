@@ -39,6 +39,7 @@ __all__ = [
     "Match",
     "MatchConfig",
     "contour_bend",
+    "covariance_in_local_frame",
     "f_cost",
     "f_cost_paper",
     "f_match",
@@ -121,10 +122,30 @@ class MatchConfig:
     # Model error: the centre of the rotation the contours leave free (a slide along a bend)
     # is known to this much (m); see _with_rotation_centre_error (0: off).
     rotation_centre_sigma_m: float = 0.5
+    # The frame of ``Match.cov``. The fit's own covariance is of its parameters: b's
+    # translation in a's frame and its heading ("fit"). GTSAM's between-factor, the odometry
+    # gate (whose innovation is ``relative(guess, rel)``) and the match cycles all read a
+    # covariance in the local frame of the measured pose: the translation rotated by the
+    # match's own heading ("local", `covariance_in_local_frame`). Until session 13 the fit's
+    # covariance went to them as it was. In a straight tube that changes nothing; in a bend
+    # it turns the covariance by the bend: on 40 stride-matched friction-0.9 20 m logs, the
+    # accepted matches turning more than 0.2 rad had a NEES median of 0.70 in a consistent
+    # frame and 2.09 as the graph read them. The gate then rejected correct bend matches, the
+    # match cycles took them back and marked the correct odometry step as a slip: 6 of the 19
+    # steps marked as slips were off by < 3 mm and < 2.5 mrad (three in bends of 0.4-0.6 rad,
+    # where the optimised step then was 7-9 mrad or 25 mm off); with "local", 3 of 16, and
+    # the 13 real slips (odometry 12-182 mm or 7-53 mrad off) are marked either way.
+    # Maps (termination error, goal met): stride-matched friction 0.9 seeds 0-39 0.056 ->
+    # 0.057 m, 32 -> 34 of 40; paper gait 0.067 -> 0.068 m, 23 -> 22 (session 13, issue 8).
+    covariance_frame: str = "local"
 
     def __post_init__(self) -> None:
         if self.optimiser not in ("lsq", "nelder-mead"):
             raise ValueError(f"unknown match optimiser {self.optimiser!r}: 'lsq' or 'nelder-mead'")
+        if self.covariance_frame not in ("fit", "local"):
+            raise ValueError(
+                f"unknown match covariance_frame {self.covariance_frame!r}: 'fit' or 'local'"
+            )
         for name in ("k", "lsq_max_nfev", "nm_max_fev"):
             if getattr(self, name) < 1:
                 raise ValueError(f"match {name} must be at least 1, got {getattr(self, name)}")
@@ -1113,6 +1134,8 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
     """
     guess = np.asarray(guess, dtype=float)
     rel, cov, cost, accepted, reason, info = match_contours(a.contours, b.contours, guess, cfg)
+    if (cfg or MatchConfig()).covariance_frame == "local":
+        cov = covariance_in_local_frame(rel, cov)
     return Match(
         i=int(a.index),
         j=int(b.index),
@@ -1128,6 +1151,16 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
         guess=guess.copy(),
         odometry_rejected=info["far_from_guess"],
     )
+
+
+def covariance_in_local_frame(rel: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """A fit's covariance ``cov`` of ``rel = (x, y, theta)`` (translation in the first pose's
+    frame) in the local frame of the pose ``rel``, as GTSAM's ``Pose2`` tangent has it: a
+    translation error ``dt`` is ``R(theta)^T dt`` there, the heading error is unchanged."""
+    c, s = math.cos(float(rel[2])), math.sin(float(rel[2]))
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = rot @ np.asarray(cov, dtype=float) @ rot.T
+    return 0.5 * (out + out.T)
 
 
 def gate_against_odometry(
