@@ -24,6 +24,12 @@ first node's frame (mean, sd), the claimed sigma, and the mean normalised square
 each component (``e_c^2 / C_cc``: 1 for an honest marginal). Why: a first-pose map is only as
 good as the heading the chain of edges accumulates, and the budget says which edges bring the
 bias and which the noise (e.g. odometry heading biased but precise, matches unbiased).
+
+The slip audit (``slipped_steps`` in the JSON, the last line printed) lists the odometry steps
+the pipeline marks as slips (`pipeline.slipped_steps`: a match cycle disagreed with them) with
+the odometry's true error there. A step off by less than 3 mm and 2.5 mrad was marked wrongly:
+it then loses to matches that slid (session 13: 6 of 19 on 40 friction-0.9 logs when the match
+covariance went to the gate in the wrong frame, 3 of 16 after).
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ import numpy as np
 from proprioslam.atomic import atomic_write_text
 
 CHI2_3_99 = 11.345  # chi-square, 3 dof, 99%: beyond this a match is "wrong"
+# an odometry step marked as a slip but off by less than both of these was right (slip audit)
+SLIP_OK_XY_M, SLIP_OK_THETA_RAD = 0.003, 0.0025
 # contour bend bins of the budget (rad of total turning over the two stable poses' centrelines)
 BEND_BINS = ((0.0, 0.1, "straight"), (0.1, 0.3, "gentle"), (0.3, 0.6, "bend"), (0.6, 99.0, "sharp"))
 
@@ -107,6 +115,7 @@ def analyse(log: str, cfg, full: bool) -> dict:
     from proprioslam.evaluation.ground_truth import read_ground_truth
     from proprioslam.evaluation.metrics import associate
     from proprioslam.match import contour_bend
+    from proprioslam.pipeline import slipped_steps as pipeline_slipped_steps
     from proprioslam.robot import relative
 
     start = time.perf_counter()
@@ -201,6 +210,22 @@ def analyse(log: str, cfg, full: bool) -> dict:
             row["opt_weight"] = float(r.weight)
         rows.append(row)
 
+    # Slip audit: the odometry steps a match cycle marked as slips, and their true error.
+    slips = []
+    for k in sorted(pipeline_slipped_steps(matches, stable, nodes, cfg)):
+        o = odo[k]
+        slips.append(
+            {
+                "k": k,
+                "odometry_err_xy_m": o["err_xy_m"],
+                "odometry_err_theta_rad": o["err_theta_rad"],
+                "turn_rad": float(relative(true[nodes[k]], true[nodes[k + 1]])[2]),
+                "correct": bool(
+                    o["err_xy_m"] < SLIP_OK_XY_M and abs(o["err_theta_rad"]) < SLIP_OK_THETA_RAD
+                ),
+            }
+        )
+
     # Trajectory figures from the nodes (the last node is the last sample).
     raw_nodes = relative(motion.poses[nodes[0]], motion.poses[nodes])
     opt_nodes = relative(node_opt[0], node_opt)
@@ -234,6 +259,7 @@ def analyse(log: str, cfg, full: bool) -> dict:
         "odometry": odo,
         "matches": rows,
         "optimised_edges": opt_edges,
+        "slipped_steps": slips,
     }
     for k in (
         "termination_error_raw_m",
@@ -338,6 +364,8 @@ def print_table(r: dict, verbose: bool) -> None:
         f"termination raw {r['termination_error_raw_m']:.3f} "
         f"opt {r['termination_error_optimised_m']:.3f} m"
     )
+    n_ok = sum(x["correct"] for x in r["slipped_steps"])
+    print(f"  odometry steps marked as slips {len(r['slipped_steps'])}, of them correct {n_ok}")
     for k, v in r.items():
         if k.startswith("pipeline_"):
             print(f"  {k[9:]:32s} {v:.3f}")
@@ -380,6 +408,12 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
     pooled = budget(results)
     print_budget(pooled)
+    slips = [x for r in results for x in r["slipped_steps"]]
+    n_ok = sum(x["correct"] for x in slips)
+    print(
+        f"slip audit: {len(slips)} odometry steps marked as slips, {n_ok} of them off by less "
+        f"than {SLIP_OK_XY_M * 1e3:.0f} mm and {SLIP_OK_THETA_RAD * 1e3:.1f} mrad (wrongly marked)"
+    )
     doc = {
         "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpus (shared)",
         "command": " ".join(["bench/estimator_quality.py"] + (argv or sys.argv[1:])),
