@@ -102,8 +102,18 @@ class MatchConfig:
     # cautious (NEES median 0.47, mean 1.35 over nine runs): control_point_sigma_m 0.006 ->
     # 0.002 gives mean 2.99 (3 = honest, median 1.07, 5.5 % above 11.34, a heavy tail) and
     # mean node RMSE 0.077 -> 0.065 m. The trajectory is sensitive to these sizes.
+    # Session 13: those NEES were taken with the covariance in the wrong frame (see
+    # covariance_frame). In the local frame the accepted matches' normalised squared errors
+    # (e_c^2 / C_cc, 1 = honest) were 0.33-0.36 per component on 40 stride-matched logs
+    # (seeds 40-79); correlation_length_m 0.5 -> 0.25 and control_point_sigma_m 0.002 -> 0.001
+    # bring them to 0.80-1.05 (span 1 and 2; still 0.2 in straight tube, 1.1-1.9 in sharp
+    # bends). Maps, old -> new (termination error, IoU, precision, goal met): stride-matched
+    # friction 0.9 seeds 0-39 0.056 -> 0.052 m, 0.902 -> 0.906, 0.943 -> 0.944, 32 -> 32;
+    # seeds 40-79 0.059 -> 0.054 m, 0.902 -> 0.907, 0.923 -> 0.927, 26 -> 25; paper gait 0.067
+    # -> 0.067 m, 0.887 -> 0.891, 0.881 -> 0.892, 23 -> 27; friction 0.1-0.6, both gaits (18
+    # logs) 0.081 -> 0.070 m, 0.891 -> 0.897, 0.896 -> 0.927, 12 -> 13 (issue 8's note).
     sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
-    correlation_length_m: float = 0.5  # samples closer than this are not independent
+    correlation_length_m: float = 0.25  # samples closer than this are not independent
     # Normals over chords of +-this for the covariance (0: exact). The control-point term
     # below now models what smoothing stood for (contour wiggles); with it, exact normals
     # gave the lower node RMSE on four of the seven runs (sum 0.770 m vs 0.797 m at 0.45).
@@ -115,7 +125,7 @@ class MatchConfig:
     # Model error: each contour control point (apex, inflection) misplaced by this much
     # (isotropic, independent), carried through the splines into the fit (0: off); see
     # _model_covariance.
-    control_point_sigma_m: float = 0.002
+    control_point_sigma_m: float = 0.001
     # ... scaled by a curve's total turning (contour_bend) over this, up to 1: on a straight
     # wall the apexes lie on the line; in a bend the splines cut it (inf: no scaling).
     control_point_bend_rad: float = 0.6

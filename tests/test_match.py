@@ -167,7 +167,9 @@ def test_straight_tube_covariance_is_degenerate_along_the_tube():
     sd_along = math.sqrt(along @ cov[:2, :2] @ along)
     sd_across = math.sqrt(across @ cov[:2, :2] @ across)
     assert sd_across < 0.005
-    assert sd_along > 0.25 and sd_along > 100 * sd_across
+    # 0.22 m since the session-13 calibration (correlation length 0.25 m: twice the samples'
+    # information), against < 5 mm across and the odometry's ~cm: still nothing seen
+    assert sd_along > 0.2 and sd_along > 100 * sd_across
     # Fused with odometry that is 5 cm off along the tube, sigma 2 cm: the odometry wins.
     odo = truth.copy()
     odo[:2] += 0.05 * along
