@@ -111,7 +111,12 @@ class MatchConfig:
     # friction 0.9 seeds 0-39 0.056 -> 0.052 m, 0.902 -> 0.906, 0.943 -> 0.944, 32 -> 32;
     # seeds 40-79 0.059 -> 0.054 m, 0.902 -> 0.907, 0.923 -> 0.927, 26 -> 25; paper gait 0.067
     # -> 0.067 m, 0.887 -> 0.891, 0.881 -> 0.892, 23 -> 27; friction 0.1-0.6, both gaits (18
-    # logs) 0.081 -> 0.070 m, 0.891 -> 0.897, 0.896 -> 0.927, 12 -> 13 (issue 8's note).
+    # logs) 0.081 -> 0.070 m, 0.891 -> 0.897, 0.896 -> 0.927, 12 -> 13, but within them the
+    # six paper-gait logs at 0.3/0.6 got worse: 0.042 -> 0.054 m, precision 0.977 -> 0.935,
+    # 5 -> 4 (issue 8's note).
+    # The price: tighter matches disagree with the odometry more often, and more correct
+    # odometry steps are marked as slips (estimator_quality's slip audit, marked / of them
+    # wrongly: seeds 0-39 16 / 3 -> 39 / 13, seeds 40-79 17 / 1 -> 32 / 9).
     sigma_floor_m: float = 0.003  # the contours' residual noise is not better than this
     correlation_length_m: float = 0.25  # samples closer than this are not independent
     # Normals over chords of +-this for the covariance (0: exact). The control-point term
@@ -144,9 +149,11 @@ class MatchConfig:
     # match cycles took them back and marked the correct odometry step as a slip: 6 of the 19
     # steps marked as slips were off by < 3 mm and < 2.5 mrad (three in bends of 0.4-0.6 rad,
     # where the optimised step then was 7-9 mrad or 25 mm off); with "local", 3 of 16, and
-    # the 13 real slips (odometry 12-182 mm or 7-53 mrad off) are marked either way.
-    # Maps (termination error, goal met): stride-matched friction 0.9 seeds 0-39 0.056 ->
-    # 0.057 m, 32 -> 34 of 40; paper gait 0.067 -> 0.068 m, 23 -> 22 (session 13, issue 8).
+    # the 13 real slips (odometry 12-182 mm or 7-53 mrad off) are marked either way. On seeds
+    # 40-79 the frame changed nothing there (17 marked, 1 wrongly, both). With the old sizes
+    # the frame alone left the maps about as they were (termination error, goal met): seeds
+    # 0-39 0.056 -> 0.057 m, 32 -> 34 of 40; 40-79 0.059 -> 0.063 m, 26 -> 27; paper gait
+    # 0.067 -> 0.068 m, 23 -> 22; the sizes above were then calibrated in this frame.
     covariance_frame: str = "local"
 
     def __post_init__(self) -> None:
