@@ -20,7 +20,10 @@ earlier one's frame, from the odometry guess, measures the odometry's error.
   (apexes, inflections) misplaced by a few millimetres, carried through the splines into
   the fit (mostly a slide along a bend), and the rotation centre of that slide known only
   to ~0.5 m (a sideways error that comes with it). Calibrated against ground truth on three
-  simulated 20 m runs (bench/estimator_quality.py): see ``MatchConfig``.
+  simulated 20 m runs (bench/estimator_quality.py), again on 40 in session 13: see
+  ``MatchConfig``. The fit's covariance is of its parameters (b's translation in a's frame);
+  the match hands it over in the local frame of the fitted pose, which is how GTSAM's
+  between-factor, the odometry gate and the match cycles read it.
 """
 
 from __future__ import annotations
@@ -182,7 +185,7 @@ class Match:
     i: int
     j: int
     rel: np.ndarray
-    cov: np.ndarray
+    cov: np.ndarray  # of rel; in rel's local frame by default (MatchConfig.covariance_frame)
     cost: float  # f_cost at rel (sum of the 6k distances, paper's definition)
     accepted: bool
     reason: str  # "ok" or why the fit was rejected
