@@ -109,14 +109,14 @@ class MatchConfig:
     # covariance_frame). In the local frame the accepted matches' normalised squared errors (e_c^2
     # / C_cc, 1 = honest) were 0.33-0.36 per component on 40 stride-matched logs (seeds 40-79);
     # correlation_length_m 0.5 -> 0.25 and control_point_sigma_m 0.002 -> 0.001 bring them to
-    # 0.80-1.05 (span 1 and 2; still 0.2 in straight tube, 1.1-1.9 in sharp bends; on seeds 0-39
-    # 0.42-0.62 -> 1.02-1.40). Maps, old -> new (termination error, IoU, precision, goal met):
-    # stride-matched friction 0.9 seeds 0-39 0.056 -> 0.052 m, 0.902 -> 0.906, 0.943 -> 0.944, 32
-    # -> 32; seeds 40-79 0.059 -> 0.054 m, 0.902 -> 0.907, 0.923 -> 0.927, 26 -> 25; paper gait
-    # 0.067 -> 0.067 m, 0.887 -> 0.891, 0.881 -> 0.892, 23 -> 27; friction 0.1-0.6, both gaits (18
-    # logs) 0.081 -> 0.070 m, 0.891 -> 0.897, 0.896 -> 0.927, 12 -> 13, but within them the six
-    # paper-gait logs at 0.3/0.6 got worse: 0.042 -> 0.054 m, precision 0.977 -> 0.935, 5 -> 4
-    # (issue 8's note).
+    # 0.80-1.05 (span 1 and 2; still 0.0-0.24 in straight tube, 1.1-1.9 in sharp bends; on seeds
+    # 0-39 0.42-0.53 -> 1.02-1.40). Maps, old -> new (termination error, IoU, precision, goal
+    # met): stride-matched friction 0.9 seeds 0-39 0.056 -> 0.052 m, 0.902 -> 0.906, 0.943 ->
+    # 0.944, 32 -> 32; seeds 40-79 0.059 -> 0.054 m, 0.902 -> 0.907, 0.923 -> 0.927, 26 -> 25;
+    # paper gait 0.067 -> 0.067 m, 0.887 -> 0.891, 0.881 -> 0.892, 23 -> 27; friction 0.1-0.6,
+    # both gaits (18 logs) 0.081 -> 0.070 m, 0.891 -> 0.897, 0.896 -> 0.927, 12 -> 13, but within
+    # them the six paper-gait logs at 0.3/0.6 got worse: 0.042 -> 0.054 m, precision 0.977 ->
+    # 0.935, 5 -> 4 (issue 8's note).
     # The price: tighter matches disagree with the odometry more often, and more correct odometry
     # steps are marked as slips (estimator_quality's slip audit, marked / of them wrongly: seeds
     # 0-39 16 / 3 -> 39 / 13, seeds 40-79 17 / 1 -> 32 / 9).
