@@ -1152,9 +1152,10 @@ def match_stable_poses(a, b, guess: np.ndarray, cfg: MatchConfig | None = None) 
     ``guess`` is b's pose in a's frame from the motion model; the result's ``rel`` is the
     contour fit, ``cov`` its covariance, ``accepted``/``reason`` the rejection verdict.
     """
+    cfg = cfg or MatchConfig()
     guess = np.asarray(guess, dtype=float)
     rel, cov, cost, accepted, reason, info = match_contours(a.contours, b.contours, guess, cfg)
-    if (cfg or MatchConfig()).covariance_frame == "local":
+    if cfg.covariance_frame == "local":
         cov = covariance_in_local_frame(rel, cov)
     return Match(
         i=int(a.index),
